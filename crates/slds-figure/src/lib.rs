@@ -1,0 +1,1 @@
+//! slds-figure (under construction).

@@ -1,0 +1,1 @@
+//! slds-gauss (under construction).

@@ -1,0 +1,1 @@
+//! slds-infer (under construction).

@@ -1,0 +1,1 @@
+//! slds-learn (under construction).

@@ -1,0 +1,1 @@
+//! slds-markov (under construction).
