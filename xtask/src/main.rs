@@ -1,1 +1,224 @@
-fn main() {}
+//! `cargo xtask`: the project's one entry point for chores.
+//!
+//! This binary deliberately depends on nothing that links LAPACK, so it builds
+//! on a fresh machine and can install the system BLAS/LAPACK before anything
+//! else is compiled. The heavy work (experiments, engine checks, fixtures)
+//! lives in the `slds-experiments` crate, which this dispatcher runs.
+
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const USAGE: &str = "\
+usage: cargo xtask <command> [args]
+
+commands:
+  test            install check for OpenBLAS, then fmt --check, clippy -D warnings,
+                  cargo test --workspace, a short engine cross-check, and
+                  `paper --quick` on the real motion capture (CI runs this)
+  paper [ARGS]    the paper's experiments (see `cargo xtask paper --help`)
+  track [ARGS]    the tracking experiment alone
+  check-engines [--short]
+                  seeded sweep comparing every inference engine with exact
+                  enumeration and with each other; fails on a broken tolerance
+  fixtures [--check]
+                  regenerate the small committed fixtures (or check them)
+  bench [ARGS]    run the criterion benches (release)
+  deps            only make sure the system BLAS/LAPACK is installed
+";
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("xtask: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    let mut args = std::env::args().skip(1);
+    let cmd = args.next().unwrap_or_default();
+    let rest: Vec<String> = args.collect();
+    let root = workspace_root();
+    std::env::set_current_dir(&root)
+        .with_context(|| format!("cannot enter workspace root {}", root.display()))?;
+    match cmd.as_str() {
+        "test" => test(&root, &rest),
+        "paper" | "track" | "check-engines" | "fixtures" => {
+            ensure_blas()?;
+            experiments(&cmd, &rest)
+        }
+        "bench" => {
+            ensure_blas()?;
+            let mut c = cargo();
+            c.args(["bench", "--workspace"]).args(&rest);
+            status(c, "cargo bench")
+        }
+        "deps" => ensure_blas(),
+        "" | "help" | "-h" | "--help" => {
+            print!("{USAGE}");
+            Ok(())
+        }
+        other => bail!("unknown command `{other}`\n{USAGE}"),
+    }
+}
+
+fn workspace_root() -> PathBuf {
+    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| "xtask".into());
+    Path::new(&manifest)
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+fn cargo() -> Command {
+    Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+}
+
+fn status(mut c: Command, what: &str) -> Result<()> {
+    let st = c
+        .status()
+        .with_context(|| format!("could not start {what}"))?;
+    if !st.success() {
+        bail!("{what} failed ({st})");
+    }
+    Ok(())
+}
+
+/// Runs a subcommand of the `slds-experiments` binary in the dev profile
+/// (opt-level 2), which shares its build with `cargo test`.
+fn experiments(cmd: &str, rest: &[String]) -> Result<()> {
+    let mut c = cargo();
+    c.args(["run", "--quiet", "-p", "slds-experiments", "--"])
+        .arg(cmd)
+        .args(rest);
+    status(c, &format!("`{cmd}`"))
+}
+
+fn test(root: &Path, rest: &[String]) -> Result<()> {
+    if !rest.is_empty() {
+        bail!("`cargo xtask test` takes no arguments (got {rest:?})");
+    }
+    ensure_blas()?;
+    let t0 = std::time::Instant::now();
+    step("cargo fmt --all --check", {
+        let mut c = cargo();
+        c.args(["fmt", "--all", "--check"]);
+        c
+    })?;
+    step("cargo clippy --workspace --all-targets -- -D warnings", {
+        let mut c = cargo();
+        c.args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]);
+        c
+    })?;
+    step("cargo test --workspace", {
+        let mut c = cargo();
+        c.args(["test", "--workspace"]);
+        c
+    })?;
+    step("check-engines --short", {
+        let mut c = cargo();
+        c.args(["run", "--quiet", "-p", "slds-experiments", "--"])
+            .args(["check-engines", "--short"]);
+        c
+    })?;
+    // The paper's experiments on the real motion capture, quick version; the
+    // command itself verifies its report (see `slds-experiments`).
+    let data = root.join("../shared/mocap/cmu");
+    if data.is_dir() {
+        step("paper --quick on ../shared/mocap/cmu", {
+            let mut c = cargo();
+            c.args(["run", "--quiet", "-p", "slds-experiments", "--"])
+                .args(["paper", "--quick", "--verify", "--data"])
+                .arg(&data)
+                .arg("--out")
+                .arg(root.join("target/paper-quick"));
+            c
+        })?;
+    } else if std::env::var("CI").as_deref() == Ok("true") {
+        bail!(
+            "the motion capture directory {} is missing (required under CI=true)",
+            data.display()
+        );
+    } else {
+        println!(
+            "xtask: skipping `paper --quick`: {} not found",
+            data.display()
+        );
+    }
+    println!(
+        "xtask: all checks passed in {:.0} s",
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn step(name: &str, c: Command) -> Result<()> {
+    println!("xtask: == {name}");
+    let t = std::time::Instant::now();
+    status(c, name)?;
+    println!("xtask: ok {name} ({:.0} s)", t.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// Makes sure the system OpenBLAS (with LAPACK) can be linked: finds it, or
+/// installs `libopenblas-dev` with apt-get when running as root, or stops with
+/// one line saying what to install.
+fn ensure_blas() -> Result<()> {
+    if blas_present() {
+        return Ok(());
+    }
+    let is_root = Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+        .unwrap_or(false);
+    let has_apt = Command::new("apt-get")
+        .arg("--version")
+        .output()
+        .is_ok();
+    if is_root && has_apt {
+        println!("xtask: libopenblas-dev not found; installing it with apt-get");
+        let mut up = Command::new("apt-get");
+        up.args(["update", "-qq"]);
+        status(up, "apt-get update")?;
+        let mut inst = Command::new("apt-get");
+        inst.env("DEBIAN_FRONTEND", "noninteractive").args([
+            "install",
+            "-y",
+            "-qq",
+            "libopenblas-dev",
+            "pkg-config",
+        ]);
+        status(inst, "apt-get install libopenblas-dev pkg-config")?;
+        if blas_present() {
+            return Ok(());
+        }
+        bail!("apt-get installed libopenblas-dev but libopenblas.so is still not found");
+    }
+    bail!(
+        "OpenBLAS with LAPACK is required: install `libopenblas-dev` (Debian/Ubuntu: `sudo apt-get install libopenblas-dev pkg-config`)"
+    )
+}
+
+fn blas_present() -> bool {
+    const DIRS: &[&str] = &[
+        "/usr/lib/x86_64-linux-gnu",
+        "/usr/lib/aarch64-linux-gnu",
+        "/usr/lib64",
+        "/usr/lib",
+        "/usr/local/lib",
+        "/opt/homebrew/opt/openblas/lib",
+        "/usr/local/opt/openblas/lib",
+    ];
+    let found_dir = DIRS.iter().any(|d| {
+        ["libopenblas.so", "libopenblas.dylib", "libopenblas.a"]
+            .iter()
+            .any(|f| Path::new(d).join(f).exists())
+    });
+    found_dir
+        || Command::new("pkg-config")
+            .args(["--exists", "openblas"])
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false)
+}
