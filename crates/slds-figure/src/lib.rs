@@ -1,1 +1,55 @@
-//! slds-figure (under construction).
+//! # slds-figure
+//!
+//! The data path of the paper's experiments (§5): walking and jogging reduced
+//! to a fronto-parallel (sagittal-plane) figure with 8 DOF.
+//!
+//! - [`mocap`]: readers for CMU ASF/AMC and BVH files;
+//! - [`kinematics`]: full 3-D forward kinematics → key joints in metres;
+//! - [`figure`]: projection into the sagittal plane, the 8 pose channels, the
+//!   planar forward kinematics and its Jacobian, [`MotionSequence`];
+//! - [`resample`]: zero-phase windowed-sinc low-pass and resampling;
+//! - [`dataset`]: the `labels.tsv` loader, [`Dataset`];
+//! - [`synthetic`]: a seeded walk/jog corpus of simulated people;
+//! - [`render`]: stick figures, Fig. 2(f)-style superimposed frames, line
+//!   plots and label strips, to SVG or PNG.
+//!
+//! ```
+//! use slds_figure::{synthetic_corpus, SyntheticConfig, PlanarFigure, MotionLabel};
+//!
+//! let data = synthetic_corpus(&SyntheticConfig::default().check().unwrap(), 7);
+//! let walk = data.by_label(MotionLabel::Walk)[0];
+//! assert_eq!(walk.data.ncols(), 8);
+//! let fig = PlanarFigure::new(walk.link_lengths).unwrap();
+//! let pose = walk.data.row(0).to_vec();
+//! let pts = fig.endpoints(&pose, 0.0).unwrap(); // root, neck, head, knees, ankles
+//! assert_eq!(pts.len(), 7);
+//! let jac = fig.jacobian(&pose).unwrap();
+//! assert_eq!(jac.dim(), (14, 8));
+//! ```
+#![warn(missing_docs)]
+
+pub mod dataset;
+pub mod error;
+pub mod figure;
+mod geom;
+pub mod kinematics;
+pub mod mocap;
+pub mod render;
+pub mod resample;
+pub mod synthetic;
+
+pub use dataset::{
+    load_dataset, load_sequence, parse_labels, Dataset, LabelRow, LoadConfig, LoadOptions,
+};
+pub use error::{FigureError, Result};
+pub use figure::{
+    integrate_velocity, planar_poses, sequence_from_track, walking_direction, ExtractOptions,
+    LinkLengths, MotionLabel, MotionSequence, PlanarFigure, CHANNELS, N_DOF, N_POINTS, POINTS,
+    UNITS,
+};
+pub use kinematics::{asf_key_track, bvh_key_track, KeyJoint, KeyTrack};
+pub use resample::{ResampleConfig, Resampler};
+pub use synthetic::{
+    synthetic_corpus, synthetic_people, synthetic_schedule, Gait, SyntheticConfig,
+    SyntheticOptions, SyntheticPerson,
+};
