@@ -1,1 +1,50 @@
-//! slds-gauss (under construction).
+//! # slds-gauss
+//!
+//! The linear-Gaussian layer of the `slds` workspace (see `slds-math.md` §1–2):
+//!
+//! - [`Gaussian`]: a validated multivariate normal with its Cholesky factor;
+//! - allocation-free Kalman kernels on caller buffers: [`predict_into`],
+//!   [`update_into`] (NaN = missing observation entry), [`rts_step_into`],
+//!   [`collapse_into`], with a reusable [`KalmanWorkspace`];
+//! - the time-varying linear-Gaussian state-space model [`Lgssm`] with batch
+//!   [`Lgssm::filter`] / [`Lgssm::smooth`], sampling, and an O(1)-memory
+//!   [`StreamingFilter`];
+//! - block-banded Gaussians in information form, [`BlockBanded`], solved by a
+//!   block-banded Cholesky and selected inversion into a [`BandedPosterior`].
+//!
+//! ```
+//! use ndarray::{array, Array2};
+//! use slds_gauss::{Emission, Gaussian, Lgssm};
+//!
+//! let init = Gaussian::new(array![0.0], array![[1.0]]).unwrap();
+//! let emission = Emission::new(array![[1.0]], array![0.0], array![[0.5]]).unwrap();
+//! let model = Lgssm::time_invariant(init, array![[0.9]], array![0.0], array![[0.1]], emission).unwrap();
+//! let y = array![[0.3], [f64::NAN], [0.1]]; // NaN = missing
+//! let post = model.smooth(y.view()).unwrap();
+//! assert_eq!(post.means.dim(), (3, 1));
+//! assert!(post.log_likelihood.is_finite());
+//! ```
+#![warn(missing_docs)]
+// Small dense numerical kernels read best with explicit index loops.
+#![allow(clippy::needless_range_loop)]
+
+mod banded;
+pub mod dense;
+mod error;
+mod gaussian;
+mod kalman;
+mod lgssm;
+
+pub use banded::{BandedPosterior, BlockBanded};
+pub use error::GaussError;
+pub use gaussian::{
+    check_finite1, check_finite2, check_psd, check_spd, check_square, check_symmetric,
+    cholesky_into, psd_factor, Gaussian, LN_2PI, SYMMETRY_TOL,
+};
+pub use kalman::{
+    collapse_into, predict_into, rts_step_into, update_into, KalmanWorkspace, WEIGHT_SUM_TOL,
+};
+pub use lgssm::{
+    Dynamics, DynamicsSeq, Emission, EmissionSeq, FilterResult, Lgssm, SmootherResult,
+    StreamingFilter,
+};

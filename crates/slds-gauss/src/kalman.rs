@@ -1,0 +1,579 @@
+//! Kalman kernels: predict, measurement update (with missing data), one RTS
+//! smoothing step, and the moment-matching collapse of a Gaussian mixture.
+//!
+//! All kernels write into caller-provided buffers and use a reusable
+//! [`KalmanWorkspace`]; given a workspace of the right size they do not
+//! allocate. Inputs are expected to be finite (NaN in `y` means "missing");
+//! shapes are checked and reported as [`GaussError::ShapeMismatch`].
+
+use ndarray::{
+    ArrayView, ArrayView1, ArrayView2, ArrayView3, ArrayViewMut1, ArrayViewMut2, Dimension,
+};
+
+use crate::dense;
+use crate::error::{shape_err, GaussError};
+use crate::gaussian::LN_2PI;
+
+/// Scratch space of the kernels.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Scratch {
+    n: usize,
+    m: usize,
+    at: Vec<f64>,
+    t2: Vec<f64>,
+    u: Vec<f64>,
+    ct: Vec<f64>,
+    s: Vec<f64>,
+    ls: Vec<f64>,
+    e: Vec<f64>,
+    cg: Vec<f64>,
+    dg: Vec<f64>,
+    rg: Vec<f64>,
+    yg: Vec<f64>,
+    lp: Vec<f64>,
+    gt: Vec<f64>,
+    dd: Vec<f64>,
+    ee: Vec<f64>,
+    dm: Vec<f64>,
+}
+
+impl Scratch {
+    pub(crate) fn new(n: usize, m: usize) -> Self {
+        let mut s = Scratch::default();
+        s.resize(n, m);
+        s
+    }
+    fn resize(&mut self, n: usize, m: usize) {
+        self.n = n;
+        self.m = m;
+        let nn = n * n;
+        for v in [
+            &mut self.at,
+            &mut self.t2,
+            &mut self.lp,
+            &mut self.gt,
+            &mut self.dd,
+            &mut self.ee,
+        ] {
+            v.resize(nn, 0.0);
+        }
+        for v in [&mut self.u, &mut self.ct, &mut self.cg] {
+            v.resize(m * n, 0.0);
+        }
+        for v in [&mut self.s, &mut self.ls, &mut self.rg] {
+            v.resize(m * m, 0.0);
+        }
+        for v in [&mut self.e, &mut self.dg, &mut self.yg] {
+            v.resize(m, 0.0);
+        }
+        self.dm.resize(n, 0.0);
+    }
+    #[inline]
+    pub(crate) fn ensure(&mut self, n: usize, m: usize) {
+        if n > self.n || m > self.m {
+            self.resize(n.max(self.n), m.max(self.m));
+        }
+    }
+}
+
+/// Staging buffers for views that are not in standard (row-major contiguous)
+/// layout.
+#[derive(Debug, Clone, Default)]
+struct Stage {
+    b: [Vec<f64>; 10],
+}
+
+/// Reusable scratch space for the Kalman kernels, for state dimension `n`
+/// and observation dimension `m`.
+///
+/// A kernel called with larger dimensions grows the workspace (one
+/// allocation); with dimensions that fit, and with inputs in standard
+/// layout, no kernel allocates. Inputs in other layouts are staged into
+/// internal buffers (allocated on first use, then reused).
+#[derive(Debug, Clone)]
+pub struct KalmanWorkspace {
+    pub(crate) sc: Scratch,
+    stage: Stage,
+}
+
+impl KalmanWorkspace {
+    /// Workspace for state dimension `n` and observation dimension `m`.
+    pub fn new(n: usize, m: usize) -> Self {
+        KalmanWorkspace {
+            sc: Scratch::new(n, m),
+            stage: Stage::default(),
+        }
+    }
+}
+
+#[inline]
+fn as_slice_or_stage<'a, D: Dimension>(
+    v: ArrayView<'a, f64, D>,
+    buf: &'a mut Vec<f64>,
+) -> &'a [f64] {
+    if let Some(s) = v.to_slice() {
+        s
+    } else {
+        buf.clear();
+        buf.extend(v.iter().copied());
+        &buf[..]
+    }
+}
+
+macro_rules! with_out2 {
+    ($view:expr, $buf:expr, $len:expr, |$s:ident| $body:expr) => {{
+        let std = $view.is_standard_layout();
+        let r = {
+            let $s: &mut [f64] = if std {
+                $view.as_slice_mut().expect("standard layout")
+            } else {
+                $buf.clear();
+                $buf.resize($len, 0.0);
+                &mut $buf[..]
+            };
+            $body
+        };
+        if !std {
+            for (o, v) in $view.iter_mut().zip($buf.iter()) {
+                *o = *v;
+            }
+        }
+        r
+    }};
+}
+
+fn check1(param: &str, v: &ArrayView1<f64>, n: usize) -> Result<(), GaussError> {
+    if v.len() != n {
+        return Err(shape_err(param, &[n], &[v.len()]));
+    }
+    Ok(())
+}
+
+fn check2(param: &str, v: &ArrayView2<f64>, r: usize, c: usize) -> Result<(), GaussError> {
+    if v.dim() != (r, c) {
+        return Err(shape_err(param, &[r, c], &[v.nrows(), v.ncols()]));
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------
+// raw slice kernels
+
+/// `mp = a m + b`, `pp = a p aᵀ + q` (symmetrised).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(crate) fn predict_raw(
+    m: &[f64],
+    p: &[f64],
+    a: &[f64],
+    b: &[f64],
+    q: &[f64],
+    n: usize,
+    mp: &mut [f64],
+    pp: &mut [f64],
+    sc: &mut Scratch,
+) {
+    sc.ensure(n, 0);
+    dense::matvec_slice(a, m, mp, n, n);
+    for i in 0..n {
+        mp[i] += b[i];
+    }
+    let nn = n * n;
+    dense::transpose_slice(a, n, n, &mut sc.at[..nn]);
+    dense::matmul_slice(p, &sc.at[..nn], &mut sc.t2[..nn], n, n, n);
+    dense::matmul_slice(a, &sc.t2[..nn], pp, n, n, n);
+    for i in 0..nn {
+        pp[i] += q[i];
+    }
+    dense::symmetrise_slice(pp, n);
+}
+
+/// Update with all `mo` rows of `y` observed.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn update_core(
+    mp: &[f64],
+    pp: &[f64],
+    y: &[f64],
+    c: &[f64],
+    d: &[f64],
+    r: &[f64],
+    n: usize,
+    mo: usize,
+    m_out: &mut [f64],
+    p_out: &mut [f64],
+    sc: &mut Scratch,
+) -> Result<f64, GaussError> {
+    let Scratch {
+        u, ct, s, ls, e, ..
+    } = sc;
+    let (u, ct, s, ls, e) = (
+        &mut u[..mo * n],
+        &mut ct[..n * mo],
+        &mut s[..mo * mo],
+        &mut ls[..mo * mo],
+        &mut e[..mo],
+    );
+    // innovation
+    for i in 0..mo {
+        let ci = &c[i * n..(i + 1) * n];
+        let mut acc = 0.0;
+        for j in 0..n {
+            acc += ci[j] * mp[j];
+        }
+        e[i] = y[i] - d[i] - acc;
+    }
+    // U = C P⁻, S = U Cᵀ + R
+    dense::matmul_slice(c, pp, u, mo, n, n);
+    dense::transpose_slice(c, mo, n, ct);
+    dense::matmul_slice(u, ct, s, mo, n, mo);
+    for i in 0..mo * mo {
+        s[i] += r[i];
+    }
+    dense::symmetrise_slice(s, mo);
+    dense::cholesky_slice(s, mo, ls)
+        .map_err(|pivot| GaussError::InnovationNotPositiveDefinite { step: None, pivot })?;
+    // W = L⁻¹ U, z = L⁻¹ e
+    dense::solve_lower_slice(ls, mo, u, n);
+    dense::solve_lower_slice(ls, mo, e, 1);
+    // m = m⁻ + Wᵀ z ; P = P⁻ − Wᵀ W
+    m_out[..n].copy_from_slice(&mp[..n]);
+    for k in 0..mo {
+        let zk = e[k];
+        let wk = &u[k * n..(k + 1) * n];
+        for j in 0..n {
+            m_out[j] += wk[j] * zk;
+        }
+    }
+    dense::matmul_tn_slice(u, u, p_out, mo, n, n);
+    for i in 0..n * n {
+        p_out[i] = pp[i] - p_out[i];
+    }
+    let mut quad = 0.0;
+    let mut logdet = 0.0;
+    for k in 0..mo {
+        quad += e[k] * e[k];
+        logdet += ls[k * mo + k].ln();
+    }
+    Ok(-0.5 * quad - logdet - 0.5 * mo as f64 * LN_2PI)
+}
+
+/// Measurement update with missing entries (NaN in `y`).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(crate) fn update_raw(
+    mp: &[f64],
+    pp: &[f64],
+    y: &[f64],
+    c: &[f64],
+    d: &[f64],
+    r: &[f64],
+    n: usize,
+    m: usize,
+    m_out: &mut [f64],
+    p_out: &mut [f64],
+    sc: &mut Scratch,
+) -> Result<f64, GaussError> {
+    sc.ensure(n, m);
+    let nobs = y[..m].iter().filter(|v| !v.is_nan()).count();
+    if nobs == m {
+        return update_core(mp, pp, y, c, d, r, n, m, m_out, p_out, sc);
+    }
+    if nobs == 0 {
+        m_out[..n].copy_from_slice(&mp[..n]);
+        p_out[..n * n].copy_from_slice(&pp[..n * n]);
+        return Ok(0.0);
+    }
+    let mut cg = std::mem::take(&mut sc.cg);
+    let mut dg = std::mem::take(&mut sc.dg);
+    let mut rg = std::mem::take(&mut sc.rg);
+    let mut yg = std::mem::take(&mut sc.yg);
+    let mut k = 0;
+    for i in 0..m {
+        if y[i].is_nan() {
+            continue;
+        }
+        yg[k] = y[i];
+        dg[k] = d[i];
+        cg[k * n..(k + 1) * n].copy_from_slice(&c[i * n..(i + 1) * n]);
+        let mut l = 0;
+        for j in 0..m {
+            if y[j].is_nan() {
+                continue;
+            }
+            rg[k * nobs + l] = r[i * m + j];
+            l += 1;
+        }
+        k += 1;
+    }
+    let res = update_core(mp, pp, &yg, &cg, &dg, &rg, n, nobs, m_out, p_out, sc);
+    sc.cg = cg;
+    sc.dg = dg;
+    sc.rg = rg;
+    sc.yg = yg;
+    res
+}
+
+/// One RTS step; see [`rts_step_into`].
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(crate) fn rts_raw(
+    mf: &[f64],
+    pf: &[f64],
+    a: &[f64],
+    mpn: &[f64],
+    ppn: &[f64],
+    msn: &[f64],
+    psn: &[f64],
+    n: usize,
+    ms: &mut [f64],
+    ps: &mut [f64],
+    cross: &mut [f64],
+    sc: &mut Scratch,
+) -> Result<(), GaussError> {
+    sc.ensure(n, 0);
+    let nn = n * n;
+    let Scratch {
+        lp, gt, dd, ee, dm, ..
+    } = sc;
+    let (lp, gt, dd, ee, dm) = (
+        &mut lp[..nn],
+        &mut gt[..nn],
+        &mut dd[..nn],
+        &mut ee[..nn],
+        &mut dm[..n],
+    );
+    dense::cholesky_slice(ppn, n, lp)
+        .map_err(|pivot| GaussError::PredictedNotPositiveDefinite { step: None, pivot })?;
+    // Gᵀ = P⁻⁻¹ A P  (two triangular solves)
+    dense::matmul_slice(a, pf, gt, n, n, n);
+    dense::solve_lower_slice(lp, n, gt, n);
+    dense::solve_lower_t_slice(lp, n, gt, n);
+    // mean
+    for i in 0..n {
+        dm[i] = msn[i] - mpn[i];
+    }
+    ms[..n].copy_from_slice(&mf[..n]);
+    for k in 0..n {
+        let g = &gt[k * n..(k + 1) * n];
+        let v = dm[k];
+        for j in 0..n {
+            ms[j] += g[j] * v;
+        }
+    }
+    // Ps = P + G (Ps⁺ − P⁻) Gᵀ
+    for i in 0..nn {
+        dd[i] = psn[i] - ppn[i];
+    }
+    dense::matmul_slice(dd, gt, ee, n, n, n);
+    dense::matmul_tn_slice(gt, ee, ps, n, n, n);
+    for i in 0..nn {
+        ps[i] += pf[i];
+    }
+    dense::symmetrise_slice(ps, n);
+    // Cov(x_{t+1}, x_t | Y) = Ps⁺ Gᵀ
+    dense::matmul_slice(psn, gt, cross, n, n, n);
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------
+// public view kernels
+
+/// Predict: `m_pred = A m + b`, `P_pred = A P Aᵀ + Q` (symmetrised).
+///
+/// Shapes: `m, b: n`, `p, a, q: n × n`. Errors: `ShapeMismatch` naming the
+/// parameter. Does not allocate (see [`KalmanWorkspace`]).
+#[allow(clippy::too_many_arguments)]
+pub fn predict_into(
+    m: ArrayView1<f64>,
+    p: ArrayView2<f64>,
+    a: ArrayView2<f64>,
+    b: ArrayView1<f64>,
+    q: ArrayView2<f64>,
+    mut m_pred: ArrayViewMut1<f64>,
+    mut p_pred: ArrayViewMut2<f64>,
+    ws: &mut KalmanWorkspace,
+) -> Result<(), GaussError> {
+    let n = m.len();
+    check2("p", &p, n, n)?;
+    check2("a", &a, n, n)?;
+    check1("b", &b, n)?;
+    check2("q", &q, n, n)?;
+    check1("m_pred", &m_pred.view(), n)?;
+    check2("p_pred", &p_pred.view(), n, n)?;
+    let KalmanWorkspace { sc, stage } = ws;
+    let [b0, b1, b2, b3, b4, b5, b6, ..] = &mut stage.b;
+    let ms = as_slice_or_stage(m, b0);
+    let ps = as_slice_or_stage(p, b1);
+    let as_ = as_slice_or_stage(a, b2);
+    let bs = as_slice_or_stage(b, b3);
+    let qs = as_slice_or_stage(q, b4);
+    with_out2!(m_pred, b5, n, |mo| with_out2!(p_pred, b6, n * n, |po| {
+        predict_raw(ms, ps, as_, bs, qs, n, mo, po, sc)
+    }));
+    Ok(())
+}
+
+/// Measurement update of `N(m_pred, p_pred)` with `y ~ N(C x + d, R)`.
+///
+/// NaN entries of `y` are missing: only the observed rows of `C, d` and the
+/// observed rows/columns of `R` are used. All-NaN `y` copies the prediction
+/// through and returns `Ok(0.0)`. Returns the log-likelihood increment
+/// `log N(y_obs; C m_pred + d, C P_pred Cᵀ + R)`.
+///
+/// Computed as `S = C P⁻ Cᵀ + R = L Lᵀ`, `W = L⁻¹ C P⁻`, `m = m⁻ + Wᵀ L⁻¹ e`,
+/// `P = P⁻ − Wᵀ W` (exactly symmetric by construction; no explicit inverse).
+///
+/// Shapes: `m_pred, m: n`, `p_pred, p: n × n`, `y, d: m`, `c: m × n`,
+/// `r: m × m`. Errors: `ShapeMismatch`, `InnovationNotPositiveDefinite`
+/// (with the failing pivot among the observed rows, `step: None`).
+#[allow(clippy::too_many_arguments)]
+pub fn update_into(
+    m_pred: ArrayView1<f64>,
+    p_pred: ArrayView2<f64>,
+    y: ArrayView1<f64>,
+    c: ArrayView2<f64>,
+    d: ArrayView1<f64>,
+    r: ArrayView2<f64>,
+    mut m: ArrayViewMut1<f64>,
+    mut p: ArrayViewMut2<f64>,
+    ws: &mut KalmanWorkspace,
+) -> Result<f64, GaussError> {
+    let n = m_pred.len();
+    let md = y.len();
+    check2("p_pred", &p_pred, n, n)?;
+    check2("c", &c, md, n)?;
+    check1("d", &d, md)?;
+    check2("r", &r, md, md)?;
+    check1("m", &m.view(), n)?;
+    check2("p", &p.view(), n, n)?;
+    let KalmanWorkspace { sc, stage } = ws;
+    let [b0, b1, b2, b3, b4, b5, b6, b7, ..] = &mut stage.b;
+    let mps = as_slice_or_stage(m_pred, b0);
+    let pps = as_slice_or_stage(p_pred, b1);
+    let ys = as_slice_or_stage(y, b2);
+    let cs = as_slice_or_stage(c, b3);
+    let ds = as_slice_or_stage(d, b4);
+    let rs = as_slice_or_stage(r, b5);
+    with_out2!(m, b6, n, |mo| with_out2!(p, b7, n * n, |po| update_raw(
+        mps, pps, ys, cs, ds, rs, n, md, mo, po, sc
+    )))
+}
+
+/// One Rauch–Tung–Striebel step from `t+1` back to `t`.
+///
+/// `G = P_t Aᵀ (P⁻_{t+1})⁻¹` (Cholesky of `P⁻_{t+1}` and two triangular
+/// solves; `P⁻_{t+1}` must be positive definite, which holds for stacked
+/// states with singular `Q`), `mˢ_t = m_t + G (mˢ_{t+1} − m⁻_{t+1})`,
+/// `Pˢ_t = P_t + G (Pˢ_{t+1} − P⁻_{t+1}) Gᵀ` (symmetrised),
+/// `cross = Cov(x_{t+1}, x_t | Y) = Pˢ_{t+1} Gᵀ`.
+///
+/// `a_next` is the dynamics matrix of the step `t → t+1`. Errors:
+/// `ShapeMismatch`, `PredictedNotPositiveDefinite` (`step: None`).
+#[allow(clippy::too_many_arguments)]
+pub fn rts_step_into(
+    m_filt: ArrayView1<f64>,
+    p_filt: ArrayView2<f64>,
+    a_next: ArrayView2<f64>,
+    m_pred_next: ArrayView1<f64>,
+    p_pred_next: ArrayView2<f64>,
+    m_smooth_next: ArrayView1<f64>,
+    p_smooth_next: ArrayView2<f64>,
+    mut m_smooth: ArrayViewMut1<f64>,
+    mut p_smooth: ArrayViewMut2<f64>,
+    mut cross: ArrayViewMut2<f64>,
+    ws: &mut KalmanWorkspace,
+) -> Result<(), GaussError> {
+    let n = m_filt.len();
+    check2("p_filt", &p_filt, n, n)?;
+    check2("a_next", &a_next, n, n)?;
+    check1("m_pred_next", &m_pred_next, n)?;
+    check2("p_pred_next", &p_pred_next, n, n)?;
+    check1("m_smooth_next", &m_smooth_next, n)?;
+    check2("p_smooth_next", &p_smooth_next, n, n)?;
+    check1("m_smooth", &m_smooth.view(), n)?;
+    check2("p_smooth", &p_smooth.view(), n, n)?;
+    check2("cross", &cross.view(), n, n)?;
+    let KalmanWorkspace { sc, stage } = ws;
+    let [b0, b1, b2, b3, b4, b5, b6, b7, b8, b9] = &mut stage.b;
+    let mf = as_slice_or_stage(m_filt, b0);
+    let pf = as_slice_or_stage(p_filt, b1);
+    let a = as_slice_or_stage(a_next, b2);
+    let mpn = as_slice_or_stage(m_pred_next, b3);
+    let ppn = as_slice_or_stage(p_pred_next, b4);
+    let msn = as_slice_or_stage(m_smooth_next, b5);
+    let psn = as_slice_or_stage(p_smooth_next, b6);
+    with_out2!(m_smooth, b7, n, |mo| with_out2!(
+        p_smooth,
+        b8,
+        n * n,
+        |po| with_out2!(cross, b9, n * n, |co| rts_raw(
+            mf, pf, a, mpn, ppn, msn, psn, n, mo, po, co, sc
+        ))
+    ))
+}
+
+/// Relative tolerance on `Σ w_k = 1` in [`collapse_into`].
+pub const WEIGHT_SUM_TOL: f64 = 1e-9;
+
+/// Moment matching of the mixture `Σ_k w_k N(means[k], covs[k])`:
+/// `m = Σ w_k m_k`, `P = Σ w_k (P_k + (m_k − m)(m_k − m)ᵀ)` (symmetrised).
+///
+/// `weights: K`, `means: K × n`, `covs: K × n × n`. The weights must be
+/// finite and non-negative and sum to 1 within [`WEIGHT_SUM_TOL`]
+/// (relative); they are then divided by their sum. Errors: `ShapeMismatch`,
+/// `InvalidWeight`, `WeightsNotNormalised`. Does not allocate.
+pub fn collapse_into(
+    weights: ArrayView1<f64>,
+    means: ArrayView2<f64>,
+    covs: ArrayView3<f64>,
+    mut m: ArrayViewMut1<f64>,
+    mut p: ArrayViewMut2<f64>,
+) -> Result<(), GaussError> {
+    let k = weights.len();
+    let n = m.len();
+    check2("means", &means, k, n)?;
+    if covs.dim() != (k, n, n) {
+        let (a, b, c) = covs.dim();
+        return Err(shape_err("covs", &[k, n, n], &[a, b, c]));
+    }
+    check2("p", &p.view(), n, n)?;
+    let mut sum = 0.0;
+    for (i, &w) in weights.iter().enumerate() {
+        if w.is_nan() || w < 0.0 || !w.is_finite() {
+            return Err(GaussError::InvalidWeight { index: i, value: w });
+        }
+        sum += w;
+    }
+    if sum.is_nan() || (sum - 1.0).abs() > WEIGHT_SUM_TOL {
+        return Err(GaussError::WeightsNotNormalised { sum });
+    }
+    let inv = 1.0 / sum;
+    m.fill(0.0);
+    for kk in 0..k {
+        let w = weights[kk] * inv;
+        for i in 0..n {
+            m[i] += w * means[[kk, i]];
+        }
+    }
+    p.fill(0.0);
+    for kk in 0..k {
+        let w = weights[kk] * inv;
+        if w == 0.0 {
+            continue;
+        }
+        for i in 0..n {
+            let di = means[[kk, i]] - m[i];
+            for j in 0..=i {
+                let dj = means[[kk, j]] - m[j];
+                p[[i, j]] += w * (0.5 * (covs[[kk, i, j]] + covs[[kk, j, i]]) + di * dj);
+            }
+        }
+    }
+    for i in 0..n {
+        for j in 0..i {
+            p[[j, i]] = p[[i, j]];
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,779 @@
+//! Time-varying linear-Gaussian state-space model: batch filter and RTS
+//! smoother, sampling, and a constant-memory streaming filter.
+
+use ndarray::{s, Array1, Array2, Array3, ArrayView1, ArrayView2};
+use rand::Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{shape_err, GaussError};
+use crate::gaussian::{
+    check_finite1, check_finite2, check_spd, check_square, psd_factor, Gaussian,
+};
+use crate::kalman::{predict_raw, rts_raw, update_raw, Scratch};
+
+fn std2(a: Array2<f64>) -> Array2<f64> {
+    if a.is_standard_layout() {
+        a
+    } else {
+        a.as_standard_layout().into_owned()
+    }
+}
+
+fn sym(mut a: Array2<f64>) -> Array2<f64> {
+    let n = a.nrows();
+    crate::dense::symmetrise_slice(a.as_slice_mut().expect("standard layout"), n);
+    a
+}
+
+/// Dynamics of one step: `x_t = A x_{t-1} + b + v`, `v ~ N(0, Q)`.
+///
+/// `Q` may be singular (positive semi-definite), as for a stacked order-`p`
+/// state `blkdiag(Q, 0, …)`; it is checked finite, symmetric (stored
+/// symmetrised) with a non-negative diagonal and a semi-definite factor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "DynamicsRepr", into = "DynamicsRepr")]
+pub struct Dynamics {
+    a: Array2<f64>,
+    b: Array1<f64>,
+    q: Array2<f64>,
+    q_factor: Array2<f64>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct DynamicsRepr {
+    a: Array2<f64>,
+    b: Array1<f64>,
+    q: Array2<f64>,
+}
+
+impl TryFrom<DynamicsRepr> for Dynamics {
+    type Error = GaussError;
+    fn try_from(r: DynamicsRepr) -> Result<Self, GaussError> {
+        Dynamics::new(r.a, r.b, r.q)
+    }
+}
+impl From<Dynamics> for DynamicsRepr {
+    fn from(d: Dynamics) -> Self {
+        DynamicsRepr {
+            a: d.a,
+            b: d.b,
+            q: d.q,
+        }
+    }
+}
+
+impl Dynamics {
+    /// Validate `A: n × n`, `b: n`, `Q: n × n` (PSD). Errors name `"a"`,
+    /// `"b"`, `"q"`.
+    pub fn new(a: Array2<f64>, b: Array1<f64>, q: Array2<f64>) -> Result<Self, GaussError> {
+        let n = check_square("a", a.view(), None)?;
+        check_finite2("a", a.view())?;
+        if b.len() != n {
+            return Err(shape_err("b", &[n], &[b.len()]));
+        }
+        check_finite1("b", b.view())?;
+        check_square("q", q.view(), Some(n))?;
+        let q_factor = psd_factor("q", q.view())?;
+        Ok(Dynamics {
+            a: std2(a),
+            b,
+            q: sym(std2(q)),
+            q_factor,
+        })
+    }
+    /// `A`.
+    pub fn a(&self) -> &Array2<f64> {
+        &self.a
+    }
+    /// `b`.
+    pub fn b(&self) -> &Array1<f64> {
+        &self.b
+    }
+    /// `Q`.
+    pub fn q(&self) -> &Array2<f64> {
+        &self.q
+    }
+    /// State dimension `n`.
+    pub fn dim(&self) -> usize {
+        self.b.len()
+    }
+}
+
+/// Observation model `y_t = C x_t + d + w`, `w ~ N(0, R)`, `R` positive definite.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "EmissionRepr", into = "EmissionRepr")]
+pub struct Emission {
+    c: Array2<f64>,
+    d: Array1<f64>,
+    r: Array2<f64>,
+    r_chol: Array2<f64>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct EmissionRepr {
+    c: Array2<f64>,
+    d: Array1<f64>,
+    r: Array2<f64>,
+}
+
+impl TryFrom<EmissionRepr> for Emission {
+    type Error = GaussError;
+    fn try_from(r: EmissionRepr) -> Result<Self, GaussError> {
+        Emission::new(r.c, r.d, r.r)
+    }
+}
+impl From<Emission> for EmissionRepr {
+    fn from(e: Emission) -> Self {
+        EmissionRepr {
+            c: e.c,
+            d: e.d,
+            r: e.r,
+        }
+    }
+}
+
+impl Emission {
+    /// Validate `C: m × n`, `d: m`, `R: m × m` symmetric positive definite.
+    /// Errors name `"c"`, `"d"`, `"r"`.
+    pub fn new(c: Array2<f64>, d: Array1<f64>, r: Array2<f64>) -> Result<Self, GaussError> {
+        let m = c.nrows();
+        check_finite2("c", c.view())?;
+        if d.len() != m {
+            return Err(shape_err("d", &[m], &[d.len()]));
+        }
+        check_finite1("d", d.view())?;
+        check_square("r", r.view(), Some(m))?;
+        check_spd("r", r.view())?;
+        let r = sym(std2(r));
+        let mut r_chol = Array2::zeros((m, m));
+        crate::dense::cholesky_slice(
+            r.as_slice().expect("std"),
+            m,
+            r_chol.as_slice_mut().expect("std"),
+        )
+        .map_err(|pivot| GaussError::NotPositiveDefinite {
+            param: "r".into(),
+            pivot,
+        })?;
+        Ok(Emission {
+            c: std2(c),
+            d,
+            r,
+            r_chol,
+        })
+    }
+    /// `C`.
+    pub fn c(&self) -> &Array2<f64> {
+        &self.c
+    }
+    /// `d`.
+    pub fn d(&self) -> &Array1<f64> {
+        &self.d
+    }
+    /// `R`.
+    pub fn r(&self) -> &Array2<f64> {
+        &self.r
+    }
+    /// Observation dimension `m`.
+    pub fn obs_dim(&self) -> usize {
+        self.c.nrows()
+    }
+    /// State dimension `n`.
+    pub fn state_dim(&self) -> usize {
+        self.c.ncols()
+    }
+}
+
+/// Dynamics over time: one for all steps, or one per step `t = 1..T-1`
+/// (`PerStep(v)`: `v[t-1]` governs the step into `t`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(clippy::large_enum_variant)]
+pub enum DynamicsSeq {
+    /// The same dynamics at every step.
+    Fixed(Dynamics),
+    /// `v[t-1]` for the step `t-1 → t`; supports sequences of length `v.len() + 1`.
+    PerStep(Vec<Dynamics>),
+}
+
+/// Emissions over time: one for all steps, or one per time step `t = 0..T-1`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(clippy::large_enum_variant)]
+pub enum EmissionSeq {
+    /// The same emission at every step.
+    Fixed(Emission),
+    /// `v[t]` at time `t`; supports sequences of length `v.len()`.
+    PerStep(Vec<Emission>),
+}
+
+/// A validated (possibly time-varying) linear-Gaussian state-space model:
+/// `x_0 ~ init`, `x_t = A_t x_{t-1} + b_t + N(0, Q_t)`, `y_t = C_t x_t + d_t + N(0, R_t)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "LgssmRepr", into = "LgssmRepr")]
+pub struct Lgssm {
+    init: Gaussian,
+    dynamics: DynamicsSeq,
+    emission: EmissionSeq,
+}
+
+#[derive(Serialize, Deserialize)]
+struct LgssmRepr {
+    init: Gaussian,
+    dynamics: DynamicsSeq,
+    emission: EmissionSeq,
+}
+impl TryFrom<LgssmRepr> for Lgssm {
+    type Error = GaussError;
+    fn try_from(r: LgssmRepr) -> Result<Self, GaussError> {
+        Lgssm::new(r.init, r.dynamics, r.emission)
+    }
+}
+impl From<Lgssm> for LgssmRepr {
+    fn from(l: Lgssm) -> Self {
+        LgssmRepr {
+            init: l.init,
+            dynamics: l.dynamics,
+            emission: l.emission,
+        }
+    }
+}
+
+/// Output of [`Lgssm::filter`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FilterResult {
+    /// Filtered means `E[x_t | y_{0:t}]`, `T × N`.
+    pub means: Array2<f64>,
+    /// Filtered covariances, `T × N × N`.
+    pub covs: Array3<f64>,
+    /// Predicted means `E[x_t | y_{0:t-1}]` (`[0]` = initial mean), `T × N`.
+    pub pred_means: Array2<f64>,
+    /// Predicted covariances (`[0]` = initial covariance), `T × N × N`.
+    pub pred_covs: Array3<f64>,
+    /// `log p(y_{0:T-1})` over the observed entries.
+    pub log_likelihood: f64,
+}
+
+/// Output of [`Lgssm::smooth`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SmootherResult {
+    /// Smoothed means `E[x_t | Y]`, `T × N`.
+    pub means: Array2<f64>,
+    /// Smoothed covariances `Cov(x_t | Y)`, `T × N × N`.
+    pub covs: Array3<f64>,
+    /// `(T-1) × N × N`; `[t] = Cov(x_{t+1}, x_t | Y)`.
+    pub cross_covs: Array3<f64>,
+    /// `log p(Y)`.
+    pub log_likelihood: f64,
+}
+
+impl SmootherResult {
+    /// `E[x_t x_tᵀ | Y] = Pˢ_t + mˢ_t mˢ_tᵀ`, or `None` if `t` is out of range.
+    pub fn second_moment(&self, t: usize) -> Option<Array2<f64>> {
+        if t >= self.means.nrows() {
+            return None;
+        }
+        let m = self.means.row(t);
+        let mut out = self.covs.slice(s![t, .., ..]).to_owned();
+        for i in 0..m.len() {
+            for j in 0..m.len() {
+                out[[i, j]] += m[i] * m[j];
+            }
+        }
+        Some(out)
+    }
+
+    /// `E[x_{t+1} x_tᵀ | Y] = Cov(x_{t+1}, x_t | Y) + mˢ_{t+1} mˢ_tᵀ`, or
+    /// `None` if `t + 1` is out of range.
+    pub fn cross_second_moment(&self, t: usize) -> Option<Array2<f64>> {
+        if t + 1 >= self.means.nrows() {
+            return None;
+        }
+        let m0 = self.means.row(t);
+        let m1 = self.means.row(t + 1);
+        let mut out = self.cross_covs.slice(s![t, .., ..]).to_owned();
+        for i in 0..m1.len() {
+            for j in 0..m0.len() {
+                out[[i, j]] += m1[i] * m0[j];
+            }
+        }
+        Some(out)
+    }
+}
+
+impl Lgssm {
+    /// Build a model, checking that all dimensions agree. Errors name the
+    /// parameter and the step, e.g. `"dynamics[3].a"`, `"emission[0].c"`.
+    pub fn new(
+        init: Gaussian,
+        dynamics: DynamicsSeq,
+        emission: EmissionSeq,
+    ) -> Result<Self, GaussError> {
+        let n = init.dim();
+        let check_dyn = |name: String, d: &Dynamics| -> Result<(), GaussError> {
+            if d.dim() != n {
+                return Err(shape_err(format!("{name}.a"), &[n, n], &[d.dim(), d.dim()]));
+            }
+            Ok(())
+        };
+        match &dynamics {
+            DynamicsSeq::Fixed(d) => check_dyn("dynamics".into(), d)?,
+            DynamicsSeq::PerStep(v) => {
+                for (i, d) in v.iter().enumerate() {
+                    check_dyn(format!("dynamics[{i}]"), d)?;
+                }
+            }
+        }
+        let mut m = None;
+        let mut check_em = |name: String, e: &Emission| -> Result<(), GaussError> {
+            if e.state_dim() != n {
+                return Err(shape_err(
+                    format!("{name}.c"),
+                    &[e.obs_dim(), n],
+                    &[e.obs_dim(), e.state_dim()],
+                ));
+            }
+            let mm = *m.get_or_insert(e.obs_dim());
+            if e.obs_dim() != mm {
+                return Err(shape_err(format!("{name}.c"), &[mm, n], &[e.obs_dim(), n]));
+            }
+            Ok(())
+        };
+        match &emission {
+            EmissionSeq::Fixed(e) => check_em("emission".into(), e)?,
+            EmissionSeq::PerStep(v) => {
+                if v.is_empty() {
+                    return Err(GaussError::InvalidLength {
+                        param: "emission".into(),
+                        found: 0,
+                        reason: "need at least one emission".into(),
+                    });
+                }
+                for (i, e) in v.iter().enumerate() {
+                    check_em(format!("emission[{i}]"), e)?;
+                }
+            }
+        }
+        Ok(Lgssm {
+            init,
+            dynamics,
+            emission,
+        })
+    }
+
+    /// Time-invariant model from `A, b, Q` and one emission.
+    pub fn time_invariant(
+        init: Gaussian,
+        a: Array2<f64>,
+        b: Array1<f64>,
+        q: Array2<f64>,
+        emission: Emission,
+    ) -> Result<Self, GaussError> {
+        Lgssm::new(
+            init,
+            DynamicsSeq::Fixed(Dynamics::new(a, b, q)?),
+            EmissionSeq::Fixed(emission),
+        )
+    }
+
+    /// Time-varying model: `dynamics[t-1]` for the step into `t`, `emission[t]` at `t`.
+    pub fn per_step(
+        init: Gaussian,
+        dynamics: Vec<Dynamics>,
+        emission: Vec<Emission>,
+    ) -> Result<Self, GaussError> {
+        Lgssm::new(
+            init,
+            DynamicsSeq::PerStep(dynamics),
+            EmissionSeq::PerStep(emission),
+        )
+    }
+
+    /// Initial state distribution.
+    pub fn init(&self) -> &Gaussian {
+        &self.init
+    }
+    /// State dimension `N`.
+    pub fn state_dim(&self) -> usize {
+        self.init.dim()
+    }
+    /// Observation dimension `M`.
+    pub fn obs_dim(&self) -> usize {
+        self.emission_at(0).map(|e| e.obs_dim()).unwrap_or(0)
+    }
+    /// Longest sequence the model supports (`None`: unbounded).
+    pub fn max_len(&self) -> Option<usize> {
+        let d = match &self.dynamics {
+            DynamicsSeq::Fixed(_) => None,
+            DynamicsSeq::PerStep(v) => Some(v.len() + 1),
+        };
+        let e = match &self.emission {
+            EmissionSeq::Fixed(_) => None,
+            EmissionSeq::PerStep(v) => Some(v.len()),
+        };
+        match (d, e) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+    /// Dynamics of the step `t-1 → t` (`t ≥ 1`), if within range.
+    pub fn dynamics_at(&self, t: usize) -> Option<&Dynamics> {
+        if t == 0 {
+            return None;
+        }
+        match &self.dynamics {
+            DynamicsSeq::Fixed(d) => Some(d),
+            DynamicsSeq::PerStep(v) => v.get(t - 1),
+        }
+    }
+    /// Emission at time `t`, if within range.
+    pub fn emission_at(&self, t: usize) -> Option<&Emission> {
+        match &self.emission {
+            EmissionSeq::Fixed(e) => Some(e),
+            EmissionSeq::PerStep(v) => v.get(t),
+        }
+    }
+
+    fn check_len(&self, param: &str, t: usize) -> Result<(), GaussError> {
+        if t == 0 {
+            return Err(GaussError::InvalidLength {
+                param: param.into(),
+                found: 0,
+                reason: "need at least one time step".into(),
+            });
+        }
+        if let Some(max) = self.max_len() {
+            if t > max {
+                return Err(GaussError::InvalidLength {
+                    param: param.into(),
+                    found: t,
+                    reason: format!("the time-varying model supports at most {max} steps"),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn check_y(&self, y: ArrayView2<f64>) -> Result<(), GaussError> {
+        let mdim = self.obs_dim();
+        if y.ncols() != mdim {
+            return Err(shape_err("y", &[y.nrows(), mdim], &[y.nrows(), y.ncols()]));
+        }
+        self.check_len("y", y.nrows())?;
+        for ((t, i), v) in y.indexed_iter() {
+            if v.is_infinite() {
+                return Err(GaussError::NonFinite {
+                    param: "y".into(),
+                    index: vec![t, i],
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Kalman filter over `y` (`T × M`, NaN = missing entry). Errors:
+    /// `ShapeMismatch` / `InvalidLength` / `NonFinite` (infinite entries) for
+    /// `y`, `InnovationNotPositiveDefinite { step: Some(t), .. }`.
+    pub fn filter(&self, y: ArrayView2<f64>) -> Result<FilterResult, GaussError> {
+        self.check_y(y)?;
+        let (t_len, mdim) = y.dim();
+        let n = self.state_dim();
+        let nn = n * n;
+        let mut means = Array2::<f64>::zeros((t_len, n));
+        let mut covs = Array3::<f64>::zeros((t_len, n, n));
+        let mut pred_means = Array2::<f64>::zeros((t_len, n));
+        let mut pred_covs = Array3::<f64>::zeros((t_len, n, n));
+        let mut sc = Scratch::new(n, mdim);
+        let mut ybuf = vec![0.0; mdim];
+        let mut ll = 0.0;
+        {
+            let fm = means.as_slice_mut().expect("owned");
+            let fp = covs.as_slice_mut().expect("owned");
+            let pm = pred_means.as_slice_mut().expect("owned");
+            let pp = pred_covs.as_slice_mut().expect("owned");
+            pm[..n].copy_from_slice(self.init.mean().as_slice().expect("owned"));
+            pp[..nn].copy_from_slice(
+                &self
+                    .init
+                    .cov()
+                    .as_standard_layout()
+                    .as_slice()
+                    .expect("std")[..nn],
+            );
+            for t in 0..t_len {
+                if t > 0 {
+                    let d = self.dynamics_at(t).expect("length checked");
+                    predict_raw(
+                        &fm[(t - 1) * n..t * n],
+                        &fp[(t - 1) * nn..t * nn],
+                        d.a.as_slice().expect("std"),
+                        d.b.as_slice().expect("std"),
+                        d.q.as_slice().expect("std"),
+                        n,
+                        &mut pm[t * n..(t + 1) * n],
+                        &mut pp[t * nn..(t + 1) * nn],
+                        &mut sc,
+                    );
+                }
+                let e = self.emission_at(t).expect("length checked");
+                for (o, v) in ybuf.iter_mut().zip(y.row(t).iter()) {
+                    *o = *v;
+                }
+                ll += update_raw(
+                    &pm[t * n..(t + 1) * n],
+                    &pp[t * nn..(t + 1) * nn],
+                    &ybuf,
+                    e.c.as_slice().expect("std"),
+                    e.d.as_slice().expect("std"),
+                    e.r.as_slice().expect("std"),
+                    n,
+                    mdim,
+                    &mut fm[t * n..(t + 1) * n],
+                    &mut fp[t * nn..(t + 1) * nn],
+                    &mut sc,
+                )
+                .map_err(|err| err.at_step(t))?;
+            }
+        }
+        Ok(FilterResult {
+            means,
+            covs,
+            pred_means,
+            pred_covs,
+            log_likelihood: ll,
+        })
+    }
+
+    /// RTS smoother on top of a [`FilterResult`] computed with this model.
+    pub fn smooth_filtered(&self, f: &FilterResult) -> Result<SmootherResult, GaussError> {
+        let (t_len, n) = f.means.dim();
+        if n != self.state_dim() {
+            return Err(shape_err(
+                "filter.means",
+                &[t_len, self.state_dim()],
+                &[t_len, n],
+            ));
+        }
+        self.check_len("filter.means", t_len)?;
+        let nn = n * n;
+        let mut means = f.means.clone();
+        let mut covs = f.covs.clone();
+        let mut cross = Array3::<f64>::zeros((t_len - 1, n, n));
+        let mut sc = Scratch::new(n, 0);
+        {
+            let fm = f.means.as_slice().expect("owned");
+            let fp = f.covs.as_slice().expect("owned");
+            let pm = f.pred_means.as_slice().expect("owned");
+            let pp = f.pred_covs.as_slice().expect("owned");
+            let sm = means.as_slice_mut().expect("owned");
+            let sp = covs.as_slice_mut().expect("owned");
+            let cr = cross.as_slice_mut().expect("owned");
+            for t in (0..t_len.saturating_sub(1)).rev() {
+                let d = self.dynamics_at(t + 1).expect("length checked");
+                let (sm_lo, sm_hi) = sm.split_at_mut((t + 1) * n);
+                let (sp_lo, sp_hi) = sp.split_at_mut((t + 1) * nn);
+                rts_raw(
+                    &fm[t * n..(t + 1) * n],
+                    &fp[t * nn..(t + 1) * nn],
+                    d.a.as_slice().expect("std"),
+                    &pm[(t + 1) * n..(t + 2) * n],
+                    &pp[(t + 1) * nn..(t + 2) * nn],
+                    &sm_hi[..n],
+                    &sp_hi[..nn],
+                    n,
+                    &mut sm_lo[t * n..],
+                    &mut sp_lo[t * nn..],
+                    &mut cr[t * nn..(t + 1) * nn],
+                    &mut sc,
+                )
+                .map_err(|err| err.at_step(t + 1))?;
+            }
+        }
+        Ok(SmootherResult {
+            means,
+            covs,
+            cross_covs: cross,
+            log_likelihood: f.log_likelihood,
+        })
+    }
+
+    /// Kalman filter followed by the RTS smoother.
+    pub fn smooth(&self, y: ArrayView2<f64>) -> Result<SmootherResult, GaussError> {
+        let f = self.filter(y)?;
+        self.smooth_filtered(&f)
+    }
+
+    /// Draw `(x, y)` of length `t` (`t × N`, `t × M`). Errors: `InvalidLength`
+    /// if `t` is zero or exceeds [`Lgssm::max_len`].
+    pub fn sample(
+        &self,
+        t: usize,
+        rng: &mut impl Rng,
+    ) -> Result<(Array2<f64>, Array2<f64>), GaussError> {
+        self.check_len("t", t)?;
+        let n = self.state_dim();
+        let mdim = self.obs_dim();
+        let mut x = Array2::zeros((t, n));
+        let mut y = Array2::zeros((t, mdim));
+        let mut eps = vec![0.0; n.max(mdim)];
+        for k in 0..t {
+            if k == 0 {
+                x.row_mut(0).assign(&self.init.sample(rng));
+            } else {
+                let d = self.dynamics_at(k).expect("length checked");
+                for e in eps.iter_mut().take(n) {
+                    *e = rng.sample(StandardNormal);
+                }
+                for i in 0..n {
+                    let mut v = d.b[i];
+                    for j in 0..n {
+                        v += d.a[[i, j]] * x[[k - 1, j]] + d.q_factor[[i, j]] * eps[j];
+                    }
+                    x[[k, i]] = v;
+                }
+            }
+            let e = self.emission_at(k).expect("length checked");
+            for v in eps.iter_mut().take(mdim) {
+                *v = rng.sample(StandardNormal);
+            }
+            for i in 0..mdim {
+                let mut v = e.d[i];
+                for j in 0..n {
+                    v += e.c[[i, j]] * x[[k, j]];
+                }
+                for j in 0..=i {
+                    v += e.r_chol[[i, j]] * eps[j];
+                }
+                y[[k, i]] = v;
+            }
+        }
+        Ok((x, y))
+    }
+}
+
+/// A Kalman filter that consumes one observation at a time.
+///
+/// Storage is O(1) in the sequence length: the current filtered and
+/// predicted moments (`2 (N + N²)` numbers), the running log-likelihood and a
+/// fixed workspace; nothing grows with `T`. It uses the same kernels as
+/// [`Lgssm::filter`], so it reproduces the batch results exactly.
+#[derive(Debug, Clone)]
+pub struct StreamingFilter<'a> {
+    model: &'a Lgssm,
+    t: usize,
+    m: Array1<f64>,
+    p: Array2<f64>,
+    mp: Array1<f64>,
+    pp: Array2<f64>,
+    ll: f64,
+    sc: Scratch,
+    ybuf: Vec<f64>,
+}
+
+impl<'a> StreamingFilter<'a> {
+    /// A filter at time 0 (before the first observation).
+    pub fn new(model: &'a Lgssm) -> Self {
+        let n = model.state_dim();
+        let mdim = model.obs_dim();
+        StreamingFilter {
+            model,
+            t: 0,
+            m: model.init.mean().clone(),
+            p: model.init.cov().as_standard_layout().into_owned(),
+            mp: model.init.mean().clone(),
+            pp: model.init.cov().as_standard_layout().into_owned(),
+            ll: 0.0,
+            sc: Scratch::new(n, mdim),
+            ybuf: vec![0.0; mdim],
+        }
+    }
+
+    /// Consume `y_t` (NaN = missing entry) and return the log-likelihood
+    /// increment `log p(y_t | y_{0:t-1})`. Errors: `ShapeMismatch` /
+    /// `NonFinite` (infinite) for `y`, `InvalidLength` past the end of a
+    /// time-varying model, `InnovationNotPositiveDefinite { step: Some(t) }`.
+    /// On error the filter state is unchanged.
+    pub fn push(&mut self, y: ArrayView1<f64>) -> Result<f64, GaussError> {
+        let n = self.model.state_dim();
+        let mdim = self.model.obs_dim();
+        let t = self.t;
+        if y.len() != mdim {
+            return Err(shape_err(format!("y (step {t})"), &[mdim], &[y.len()]));
+        }
+        if let Some(i) = y.iter().position(|v| v.is_infinite()) {
+            return Err(GaussError::NonFinite {
+                param: format!("y (step {t})"),
+                index: vec![i],
+            });
+        }
+        self.model.check_len("y", t + 1)?;
+        let m = self.m.as_slice_mut().expect("owned");
+        let p = self.p.as_slice_mut().expect("owned");
+        let mp = self.mp.as_slice_mut().expect("owned");
+        let pp = self.pp.as_slice_mut().expect("owned");
+        if t > 0 {
+            let d = self.model.dynamics_at(t).expect("length checked");
+            predict_raw(
+                m,
+                p,
+                d.a.as_slice().expect("std"),
+                d.b.as_slice().expect("std"),
+                d.q.as_slice().expect("std"),
+                n,
+                mp,
+                pp,
+                &mut self.sc,
+            );
+        }
+        for (o, v) in self.ybuf.iter_mut().zip(y.iter()) {
+            *o = *v;
+        }
+        let e = self.model.emission_at(t).expect("length checked");
+        // update into m, p (they are not read by update_raw)
+        let inc = update_raw(
+            mp,
+            pp,
+            &self.ybuf,
+            e.c.as_slice().expect("std"),
+            e.d.as_slice().expect("std"),
+            e.r.as_slice().expect("std"),
+            n,
+            mdim,
+            m,
+            p,
+            &mut self.sc,
+        );
+        match inc {
+            Ok(v) => {
+                self.ll += v;
+                self.t += 1;
+                Ok(v)
+            }
+            Err(err) => Err(err.at_step(t)),
+        }
+    }
+
+    /// Filtered mean after the last `push` (the initial mean before any).
+    pub fn mean(&self) -> ArrayView1<'_, f64> {
+        self.m.view()
+    }
+    /// Filtered covariance after the last `push` (the initial covariance before any).
+    pub fn cov(&self) -> ArrayView2<'_, f64> {
+        self.p.view()
+    }
+    /// Predicted mean for the last pushed step.
+    pub fn pred_mean(&self) -> ArrayView1<'_, f64> {
+        self.mp.view()
+    }
+    /// Predicted covariance for the last pushed step.
+    pub fn pred_cov(&self) -> ArrayView2<'_, f64> {
+        self.pp.view()
+    }
+    /// Running `log p(y_{0:t-1})`.
+    pub fn log_likelihood(&self) -> f64 {
+        self.ll
+    }
+    /// Number of observations consumed.
+    pub fn steps(&self) -> usize {
+        self.t
+    }
+}
