@@ -10,6 +10,10 @@
 //!   that can produce one reuses these): [`forward_backward`] (or the reusable
 //!   [`ForwardBackward`] workspace), [`forward_filter`], [`viterbi`], [`ffbs`].
 //! * [`compose_blocks`]: block-diagonal composition of chains (walk ⊕ jog).
+//! * [`GaussianHmm`]: HMM with full or diagonal Gaussian outputs; Baum–Welch EM
+//!   over many sequences with [`HmmFitConfig`] (seeded k-means++ start, rayon
+//!   over sequences, thread-count independent results); composition of HMMs
+//!   with [`GaussianHmm::compose`].
 //!
 //! This crate knows nothing about the continuous state of the SLDS.
 //!
@@ -31,11 +35,16 @@
 mod chain;
 mod compose;
 mod error;
+mod fit;
+mod gauss;
+mod hmm;
 mod inference;
 
 pub use chain::MarkovChain;
 pub use compose::{compose_blocks, BlockChain};
 pub use error::MarkovError;
+pub use fit::{HmmFit, HmmFitConfig, HmmFitConfigBuilder};
+pub use hmm::{CovarianceKind, Covariances, GaussianHmm, Predictive};
 pub use inference::{
     ffbs, forward_backward, forward_filter, viterbi, FbOptions, Filtered, ForwardBackward,
     Posterior,
