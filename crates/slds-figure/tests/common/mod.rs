@@ -14,8 +14,14 @@ pub fn mocap_dir(test: &str) -> Option<PathBuf> {
         return Some(dir);
     }
     if std::env::var("CI").map(|v| v == "true").unwrap_or(false) {
-        panic!("{test}: CI=true but the mocap directory {} is absent", dir.display());
+        panic!(
+            "{test}: CI=true but the mocap directory {} is absent",
+            dir.display()
+        );
     }
-    eprintln!("{test}: skipped, mocap directory {} not found", dir.display());
+    eprintln!(
+        "{test}: skipped, mocap directory {} not found",
+        dir.display()
+    );
     None
 }
