@@ -1,1 +1,59 @@
-//! slds-infer (under construction).
+//! # slds-infer
+//!
+//! Switching linear dynamic systems (Pavlović, Rehg & MacCormick, NIPS 2000,
+//! §2–3; `slds-math.md` §1, §3–6, §9): the model and its inference engines.
+//!
+//! * [`SldsModel`]: a validated SLDS of order `p` (stacked internally to first
+//!   order on `z_t = [x_t; …; x_{t-p+1}]`), its sampler, and [`compose`] for
+//!   block models (walk ⊕ jog).
+//! * Engines, all behind the [`Engine`] trait and returning one
+//!   [`SldsPosterior`] record: exact enumeration ([`ExactConfig`]), approximate
+//!   Viterbi ([`ViterbiConfig`]), GPB2 filter + Kim smoother ([`Gpb2Config`]),
+//!   GPB1/IMM filter ([`Gpb1Config`]) and structured variational inference
+//!   ([`VariationalConfig`]); [`AnyEngine`] picks one by name.
+//! * [`online`]: step-by-step GPB2, GPB1 and Viterbi for trackers.
+//! * [`testing`]: random models and comparison helpers shared by the tests and
+//!   `cargo xtask check-engines`.
+//!
+//! Missing observations are `NaN` entries of `y` in every engine.
+//!
+//! ```
+//! use rand::SeedableRng;
+//! use slds_infer::{testing::random_model, AnyEngine, Engine};
+//!
+//! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+//! let model = random_model(&mut rng, 2, 2, 2, 1, 1.0);
+//! let data = model.sample(6, &mut rng);
+//! let exact = AnyEngine::from_name("exact")?.infer(&model, data.y.view())?;
+//! let gpb2 = AnyEngine::from_name("gpb2")?.infer(&model, data.y.view())?;
+//! assert_eq!(exact.switch_marginals.dim(), (6, 2));
+//! assert!((exact.objective - gpb2.objective).abs() < 5.0);
+//! # Ok::<(), slds_infer::InferError>(())
+//! ```
+#![warn(missing_docs)]
+// Index loops over several parallel row-major buffers read better than zipped iterators here.
+#![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+
+pub mod config;
+pub mod engine;
+mod error;
+mod exact;
+mod gpb1;
+mod gpb2;
+mod kern;
+mod lds;
+pub mod model;
+pub mod testing;
+mod variational;
+mod viterbi;
+
+pub use config::{
+    ExactConfig, ExactConfigBuilder, Gpb1Config, Gpb2Config, VariationalConfig,
+    VariationalConfigBuilder, VariationalInit, ViterbiConfig,
+};
+pub use engine::{AnyEngine, Engine, EngineKind, ObjectiveKind, SldsPosterior, SuffStats};
+pub use error::InferError;
+pub use model::{
+    block_labels, compose, path_block_labels, Composite, Dynamics, Emission, EmissionSpec,
+    InitialState, Sample, SldsModel,
+};

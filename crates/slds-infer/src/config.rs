@@ -1,0 +1,169 @@
+//! Validated engine configurations: builder → `check()` → config.
+//!
+//! Every config has a valid `Default`; a builder collects options and
+//! `check()` returns the config or an [`InferError::InvalidConfig`].
+
+use serde::{Deserialize, Serialize};
+
+use crate::InferError;
+
+/// Default limit of the exact engine: `10^6` switching paths.
+pub const DEFAULT_MAX_PATHS: u128 = 1_000_000;
+
+/// Exact enumeration of all `S^T` switching paths (slds-math §3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ExactConfig {
+    pub(crate) max_paths: u128,
+}
+
+impl Default for ExactConfig {
+    fn default() -> Self {
+        ExactConfig {
+            max_paths: DEFAULT_MAX_PATHS,
+        }
+    }
+}
+
+impl ExactConfig {
+    /// Start a builder.
+    pub fn builder() -> ExactConfigBuilder {
+        ExactConfigBuilder {
+            max_paths: DEFAULT_MAX_PATHS,
+        }
+    }
+    /// Largest `S^T` the engine accepts.
+    pub fn max_paths(&self) -> u128 {
+        self.max_paths
+    }
+}
+
+/// Builder of [`ExactConfig`].
+#[derive(Clone, Debug)]
+pub struct ExactConfigBuilder {
+    max_paths: u128,
+}
+
+impl ExactConfigBuilder {
+    /// Refuse problems with more than `n` paths (`n ≥ 1`).
+    pub fn max_paths(mut self, n: u128) -> Self {
+        self.max_paths = n;
+        self
+    }
+    /// Validate.
+    pub fn check(self) -> Result<ExactConfig, InferError> {
+        if self.max_paths == 0 {
+            return Err(InferError::InvalidConfig {
+                param: "max_paths",
+                reason: "must be at least 1".into(),
+            });
+        }
+        Ok(ExactConfig {
+            max_paths: self.max_paths,
+        })
+    }
+}
+
+/// Approximate Viterbi (slds-math §4). No options.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ViterbiConfig {}
+
+/// GPB1 / IMM filter. No options.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Gpb1Config {}
+
+/// GPB2 filter + Kim smoother (slds-math §5). No options.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Gpb2Config {}
+
+/// How the variational engine initialises the switch marginals `w`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VariationalInit {
+    /// GPB2 smoothed marginals (default; slds-math §6).
+    #[default]
+    Gpb2,
+    /// Forward–backward of the chain with each regime's own Kalman-filter
+    /// one-step log-likelihoods as HMM outputs.
+    Hmm,
+    /// `w_t[i] = 1/S`.
+    Uniform,
+}
+
+/// Structured variational inference (slds-math §6).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct VariationalConfig {
+    pub(crate) max_sweeps: usize,
+    pub(crate) tol: f64,
+    pub(crate) init: VariationalInit,
+}
+
+impl Default for VariationalConfig {
+    fn default() -> Self {
+        VariationalConfig {
+            max_sweeps: 100,
+            tol: 1e-8,
+            init: VariationalInit::Gpb2,
+        }
+    }
+}
+
+impl VariationalConfig {
+    /// Start a builder (defaults: 100 sweeps, `tol = 1e-8` nats, GPB2 start).
+    pub fn builder() -> VariationalConfigBuilder {
+        VariationalConfigBuilder {
+            cfg: Self::default(),
+        }
+    }
+    /// Maximum number of sweeps.
+    pub fn max_sweeps(&self) -> usize {
+        self.max_sweeps
+    }
+    /// Stop when the ELBO rises by less than `tol` nats in a sweep.
+    pub fn tol(&self) -> f64 {
+        self.tol
+    }
+    /// Initialisation.
+    pub fn init(&self) -> VariationalInit {
+        self.init
+    }
+}
+
+/// Builder of [`VariationalConfig`].
+#[derive(Clone, Debug)]
+pub struct VariationalConfigBuilder {
+    cfg: VariationalConfig,
+}
+
+impl VariationalConfigBuilder {
+    /// Maximum sweeps (`≥ 1`).
+    pub fn max_sweeps(mut self, n: usize) -> Self {
+        self.cfg.max_sweeps = n;
+        self
+    }
+    /// Convergence tolerance in nats (finite, `≥ 0`).
+    pub fn tol(mut self, tol: f64) -> Self {
+        self.cfg.tol = tol;
+        self
+    }
+    /// Initialisation of `w`.
+    pub fn init(mut self, init: VariationalInit) -> Self {
+        self.cfg.init = init;
+        self
+    }
+    /// Validate.
+    pub fn check(self) -> Result<VariationalConfig, InferError> {
+        if self.cfg.max_sweeps == 0 {
+            return Err(InferError::InvalidConfig {
+                param: "max_sweeps",
+                reason: "must be at least 1".into(),
+            });
+        }
+        if !(self.cfg.tol.is_finite() && self.cfg.tol >= 0.0) {
+            return Err(InferError::InvalidConfig {
+                param: "tol",
+                reason: format!("must be finite and non-negative, got {}", self.cfg.tol),
+            });
+        }
+        Ok(self.cfg)
+    }
+}

@@ -1,0 +1,333 @@
+//! The posterior record shared by all engines, and the engine trait.
+
+use ndarray::{Array1, Array2, Array3, ArrayView2};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ExactConfig, Gpb1Config, Gpb2Config, VariationalConfig, ViterbiConfig};
+use crate::{InferError, SldsModel};
+
+/// What an engine's `objective` is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectiveKind {
+    /// Exact `log p(Y)`.
+    LogLikelihood,
+    /// An approximation of `log p(Y)` (GPB1, GPB2).
+    ApproxLogLikelihood,
+    /// `J_{T-1}[s*] ≈ max_s log p(s, Y)` (approximate Viterbi).
+    ViterbiLogScore,
+    /// The variational lower bound.
+    Elbo,
+}
+
+/// Which engine produced a posterior.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EngineKind {
+    /// Exact enumeration of all `S^T` paths.
+    Exact,
+    /// Approximate Viterbi.
+    Viterbi,
+    /// GPB1 / IMM filter.
+    Gpb1,
+    /// GPB2 filter and smoother.
+    Gpb2,
+    /// Structured variational inference.
+    Variational,
+}
+
+impl EngineKind {
+    /// The engine's name as accepted by [`AnyEngine::from_name`].
+    pub fn name(self) -> &'static str {
+        match self {
+            EngineKind::Exact => "exact",
+            EngineKind::Viterbi => "viterbi",
+            EngineKind::Gpb1 => "gpb1",
+            EngineKind::Gpb2 => "gpb2",
+            EngineKind::Variational => "variational",
+        }
+    }
+}
+
+impl std::fmt::Display for EngineKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for EngineKind {
+    type Err = InferError;
+    fn from_str(s: &str) -> Result<Self, InferError> {
+        Ok(match s.to_ascii_lowercase().as_str() {
+            "exact" => EngineKind::Exact,
+            "viterbi" => EngineKind::Viterbi,
+            "gpb1" | "imm" => EngineKind::Gpb1,
+            "gpb2" => EngineKind::Gpb2,
+            "variational" => EngineKind::Variational,
+            _ => return Err(InferError::UnknownEngine(s.to_string())),
+        })
+    }
+}
+
+/// Regime-conditioned sufficient statistics (slds-math §7) on the stacked state
+/// `z_t` (dimension `P = N·p`), with `xbar_t = [z_{t-1}; 1]` and `x_t` the first
+/// `N` entries of `z_t`. Sums run over `t ≥ 1`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SuffStats {
+    /// `W_i = Σ_{t≥1} P(s_t = i | Y)`.
+    pub w: Array1<f64>,
+    /// `S × N × (P+1)`: `Σ_{t≥1} w_t[i] E[x_t xbar_tᵀ | s_t = i]`.
+    pub s_x_xbar: Array3<f64>,
+    /// `S × (P+1) × (P+1)`: `Σ_{t≥1} w_t[i] E[xbar_t xbar_tᵀ | s_t = i]`.
+    pub s_xbar_xbar: Array3<f64>,
+    /// `S × N × N`: `Σ_{t≥1} w_t[i] E[x_t x_tᵀ | s_t = i]`.
+    pub s_xx: Array3<f64>,
+    /// `P(s_0 = i | Y)`.
+    pub init_w: Array1<f64>,
+    /// `S × P`: `E[z_0 | s_0 = i]` (the prior mean where `init_w[i] = 0`).
+    pub init_mean: Array2<f64>,
+    /// `S × P × P`: `E[z_0 z_0ᵀ | s_0 = i]`.
+    pub init_second: Array3<f64>,
+}
+
+impl SuffStats {
+    /// All-zero statistics for `s` regimes, state dimension `n`, stacked dimension `p`.
+    pub fn zeros(s: usize, n: usize, p: usize) -> Self {
+        SuffStats {
+            w: Array1::zeros(s),
+            s_x_xbar: Array3::zeros((s, n, p + 1)),
+            s_xbar_xbar: Array3::zeros((s, p + 1, p + 1)),
+            s_xx: Array3::zeros((s, n, n)),
+            init_w: Array1::zeros(s),
+            init_mean: Array2::zeros((s, p)),
+            init_second: Array3::zeros((s, p, p)),
+        }
+    }
+
+    /// Add `w ×` the moments of one transition into regime `i`:
+    /// `ez = E[z_t]`, `ezp = E[z_{t-1}]`, `zz = E[z_t z_tᵀ]`, `zzp = E[z_t z_{t-1}ᵀ]`,
+    /// `zpzp = E[z_{t-1} z_{t-1}ᵀ]` (all `P`-dimensional, row-major slices).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn add_transition(
+        &mut self,
+        i: usize,
+        w: f64,
+        n: usize,
+        ez: &[f64],
+        ezp: &[f64],
+        zz: &[f64],
+        zzp: &[f64],
+        zpzp: &[f64],
+    ) {
+        if w == 0.0 {
+            return;
+        }
+        let p = ez.len();
+        let p1 = p + 1;
+        self.w[i] += w;
+        {
+            let sx = self.s_x_xbar.as_slice_mut().expect("standard layout");
+            let sx = &mut sx[i * n * p1..(i + 1) * n * p1];
+            for a in 0..n {
+                let row = &mut sx[a * p1..(a + 1) * p1];
+                let src = &zzp[a * p..(a + 1) * p];
+                for b in 0..p {
+                    row[b] += w * src[b];
+                }
+                row[p] += w * ez[a];
+            }
+        }
+        {
+            let sb = self.s_xbar_xbar.as_slice_mut().expect("standard layout");
+            let sb = &mut sb[i * p1 * p1..(i + 1) * p1 * p1];
+            for a in 0..p {
+                let row = &mut sb[a * p1..(a + 1) * p1];
+                let src = &zpzp[a * p..(a + 1) * p];
+                for b in 0..p {
+                    row[b] += w * src[b];
+                }
+                row[p] += w * ezp[a];
+            }
+            let last = &mut sb[p * p1..(p + 1) * p1];
+            for b in 0..p {
+                last[b] += w * ezp[b];
+            }
+            last[p] += w;
+        }
+        {
+            let sxx = self.s_xx.as_slice_mut().expect("standard layout");
+            let sxx = &mut sxx[i * n * n..(i + 1) * n * n];
+            for a in 0..n {
+                for b in 0..n {
+                    sxx[a * n + b] += w * zz[a * p + b];
+                }
+            }
+        }
+    }
+
+    /// Add `w ×` the moments of `z_0` given `s_0 = i` (`ez = E[z_0]`, `zz = E[z_0 z_0ᵀ]`);
+    /// call [`SuffStats::finish_init`] after all additions.
+    pub(crate) fn add_init(&mut self, i: usize, w: f64, ez: &[f64], zz: &[f64]) {
+        if w == 0.0 {
+            return;
+        }
+        let p = ez.len();
+        self.init_w[i] += w;
+        for a in 0..p {
+            self.init_mean[[i, a]] += w * ez[a];
+            for b in 0..p {
+                self.init_second[[i, a, b]] += w * zz[a * p + b];
+            }
+        }
+    }
+
+    /// Turn the weighted sums of [`SuffStats::add_init`] into conditional moments;
+    /// regimes with zero weight get the prior moments of `prior_mean`, `prior_cov`.
+    pub(crate) fn finish_init(&mut self, prior_mean: &[Vec<f64>], prior_cov: &[Vec<f64>]) {
+        let s = self.init_w.len();
+        let p = self.init_mean.ncols();
+        for i in 0..s {
+            let w = self.init_w[i];
+            if w > 0.0 {
+                for a in 0..p {
+                    self.init_mean[[i, a]] /= w;
+                    for b in 0..p {
+                        self.init_second[[i, a, b]] /= w;
+                    }
+                }
+            } else {
+                for a in 0..p {
+                    self.init_mean[[i, a]] = prior_mean[i][a];
+                    for b in 0..p {
+                        self.init_second[[i, a, b]] =
+                            prior_cov[i][a * p + b] + prior_mean[i][a] * prior_mean[i][b];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Add another sequence's statistics (they add across sequences).
+    pub fn accumulate(&mut self, other: &SuffStats) {
+        self.w += &other.w;
+        self.s_x_xbar += &other.s_x_xbar;
+        self.s_xbar_xbar += &other.s_xbar_xbar;
+        self.s_xx += &other.s_xx;
+        // init moments are conditional; combine them weighted by init_w.
+        let s = self.init_w.len();
+        for i in 0..s {
+            let (wa, wb) = (self.init_w[i], other.init_w[i]);
+            let tot = wa + wb;
+            if tot > 0.0 {
+                let fa = wa / tot;
+                let fb = wb / tot;
+                let mut row = self.init_mean.row_mut(i);
+                row *= fa;
+                row.scaled_add(fb, &other.init_mean.row(i));
+                let mut sec = self.init_second.index_axis_mut(ndarray::Axis(0), i);
+                sec *= fa;
+                sec.scaled_add(fb, &other.init_second.index_axis(ndarray::Axis(0), i));
+            }
+            self.init_w[i] = tot;
+        }
+    }
+}
+
+/// The posterior record every engine returns.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SldsPosterior {
+    /// Producing engine.
+    pub engine: EngineKind,
+    /// The engine's objective (see `objective_kind`).
+    pub objective: f64,
+    /// What `objective` is.
+    pub objective_kind: ObjectiveKind,
+    /// `T × S`: `P(s_t = i | Y)` (filtered `P(s_t = i | y_{0:t})` for GPB1).
+    pub switch_marginals: Array2<f64>,
+    /// `S × S`: `Σ_t ξ_t[j, i]` with `ξ_t[j, i] = P(s_{t-1} = j, s_t = i | Y)`.
+    pub expected_transitions: Array2<f64>,
+    /// `T × N`: `E[x_t | Y]` (mixture moments).
+    pub state_mean: Array2<f64>,
+    /// `T × N × N`: `Cov(x_t | Y)`.
+    pub state_cov: Array3<f64>,
+    /// MAP switching path (exact, Viterbi).
+    pub map_path: Option<Vec<usize>>,
+    /// Number of iterations (variational sweeps).
+    pub iterations: Option<usize>,
+    /// Objective after each iteration (variational ELBO per sweep).
+    pub objective_trace: Vec<f64>,
+    /// Regime-conditioned statistics for EM; `None` for GPB1 (filtering only).
+    pub stats: Option<SuffStats>,
+    /// `false` for GPB1, whose marginals and moments are filtered.
+    pub smoothed: bool,
+}
+
+/// An inference engine: model + observations (`T × M`, NaN = missing) → posterior.
+pub trait Engine: Send + Sync {
+    /// Which engine this is.
+    fn kind(&self) -> EngineKind;
+    /// Run inference.
+    fn infer(&self, model: &SldsModel, y: ArrayView2<f64>) -> Result<SldsPosterior, InferError>;
+}
+
+/// Any of the engines, with its validated configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AnyEngine {
+    /// Exact enumeration.
+    Exact(ExactConfig),
+    /// Approximate Viterbi.
+    Viterbi(ViterbiConfig),
+    /// GPB1 / IMM filter.
+    Gpb1(Gpb1Config),
+    /// GPB2 filter + smoother.
+    Gpb2(Gpb2Config),
+    /// Structured variational.
+    Variational(VariationalConfig),
+}
+
+impl AnyEngine {
+    /// The engine of `kind` with its default configuration.
+    pub fn default_for(kind: EngineKind) -> Self {
+        match kind {
+            EngineKind::Exact => AnyEngine::Exact(ExactConfig::default()),
+            EngineKind::Viterbi => AnyEngine::Viterbi(ViterbiConfig::default()),
+            EngineKind::Gpb1 => AnyEngine::Gpb1(Gpb1Config::default()),
+            EngineKind::Gpb2 => AnyEngine::Gpb2(Gpb2Config::default()),
+            EngineKind::Variational => AnyEngine::Variational(VariationalConfig::default()),
+        }
+    }
+
+    /// Parse `"exact" | "viterbi" | "gpb1" | "gpb2" | "variational"` (default configs).
+    pub fn from_name(name: &str) -> Result<Self, InferError> {
+        Ok(Self::default_for(name.parse()?))
+    }
+}
+
+impl std::str::FromStr for AnyEngine {
+    type Err = InferError;
+    fn from_str(s: &str) -> Result<Self, InferError> {
+        Self::from_name(s)
+    }
+}
+
+impl Engine for AnyEngine {
+    fn kind(&self) -> EngineKind {
+        match self {
+            AnyEngine::Exact(_) => EngineKind::Exact,
+            AnyEngine::Viterbi(_) => EngineKind::Viterbi,
+            AnyEngine::Gpb1(_) => EngineKind::Gpb1,
+            AnyEngine::Gpb2(_) => EngineKind::Gpb2,
+            AnyEngine::Variational(_) => EngineKind::Variational,
+        }
+    }
+    fn infer(&self, model: &SldsModel, y: ArrayView2<f64>) -> Result<SldsPosterior, InferError> {
+        match self {
+            AnyEngine::Exact(c) => c.infer(model, y),
+            AnyEngine::Viterbi(c) => c.infer(model, y),
+            AnyEngine::Gpb1(c) => c.infer(model, y),
+            AnyEngine::Gpb2(c) => c.infer(model, y),
+            AnyEngine::Variational(c) => c.infer(model, y),
+        }
+    }
+}

@@ -1,0 +1,160 @@
+//! The crate's error type.
+
+use slds_markov::MarkovError;
+use thiserror::Error;
+
+/// Everything that can go wrong in `slds-infer`.
+///
+/// Variants name the parameter, regime, time step or index involved so that the
+/// caller can act on the message.
+#[derive(Debug, Clone, Error)]
+#[non_exhaustive]
+pub enum InferError {
+    /// An error from the discrete layer (`slds-markov`), e.g. a non-stochastic chain.
+    #[error(transparent)]
+    Markov(#[from] MarkovError),
+    /// An array has the wrong shape.
+    #[error("shape mismatch for `{param}`: expected {expected:?}, found {found:?}")]
+    ShapeMismatch {
+        /// Parameter name, with regime context (e.g. `dynamics[1].a`).
+        param: String,
+        /// Expected shape.
+        expected: Vec<usize>,
+        /// Shape that was passed.
+        found: Vec<usize>,
+    },
+    /// A model parameter has a NaN or infinite entry.
+    #[error("non-finite entry in `{param}` at index {index:?}")]
+    NonFinite {
+        /// Parameter name, with regime context.
+        param: String,
+        /// Multi-index of the first offending entry.
+        index: Vec<usize>,
+    },
+    /// A matrix that must be symmetric is not (relative tolerance [`crate::model::SYMMETRY_TOL`]).
+    #[error("`{param}` is not symmetric at ({row}, {col})")]
+    NotSymmetric {
+        /// Parameter name.
+        param: String,
+        /// Row of the offending entry.
+        row: usize,
+        /// Column of the offending entry.
+        col: usize,
+    },
+    /// A covariance that must be symmetric positive definite is not.
+    #[error("`{param}` is not positive definite (Cholesky fails at pivot {pivot})")]
+    NotPositiveDefinite {
+        /// Parameter name, with regime context (e.g. `dynamics[0].q`).
+        param: String,
+        /// 0-based failing Cholesky pivot.
+        pivot: usize,
+    },
+    /// The number of regimes differs between the chain and a per-regime list.
+    #[error("`{param}` has {found} entries but the chain has {expected} regimes")]
+    RegimeCount {
+        /// Which list (`dynamics`, `initial`, `emission`).
+        param: &'static str,
+        /// Number of chain states.
+        expected: usize,
+        /// Length of the list.
+        found: usize,
+    },
+    /// A structural parameter (order, dimension) is invalid.
+    #[error("invalid `{param}`: {reason}")]
+    InvalidParameter {
+        /// Parameter name.
+        param: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The observation sequence is empty.
+    #[error("empty observation sequence (T = 0)")]
+    EmptySequence,
+    /// The observation matrix has the wrong number of columns.
+    #[error("observations have {found} columns, the model's observation dimension is {expected}")]
+    ObservationDim {
+        /// Model observation dimension `M`.
+        expected: usize,
+        /// Columns of `y`.
+        found: usize,
+    },
+    /// An observation is infinite (NaN means missing and is allowed).
+    #[error("infinite observation at time step {t}, component {component}")]
+    NonFiniteObservation {
+        /// Time step.
+        t: usize,
+        /// Observation component.
+        component: usize,
+    },
+    /// The innovation covariance of a measurement update was not positive definite.
+    #[error("innovation covariance not positive definite at time step {t}, regime {regime} (pivot {pivot})")]
+    InnovationNotPositiveDefinite {
+        /// Time step.
+        t: usize,
+        /// Regime of the update.
+        regime: usize,
+        /// Failing pivot among the observed rows.
+        pivot: usize,
+    },
+    /// A predicted covariance used by a smoother was not positive definite.
+    #[error("predicted covariance not positive definite at time step {t}, regime {regime} (pivot {pivot})")]
+    PredictedNotPositiveDefinite {
+        /// Time step of the prediction.
+        t: usize,
+        /// Regime of the prediction.
+        regime: usize,
+        /// Failing pivot.
+        pivot: usize,
+    },
+    /// The variational engine's precision matrix was not positive definite.
+    #[error("variational precision not positive definite at scalar row {row}")]
+    PrecisionNotPositiveDefinite {
+        /// Row of the banded Cholesky that failed.
+        row: usize,
+    },
+    /// The exact engine refuses `S^T` above its limit.
+    #[error("exact inference over S^T = {s}^{t} = {paths} paths exceeds the limit of {limit}")]
+    TooLarge {
+        /// Number of regimes.
+        s: usize,
+        /// Sequence length.
+        t: usize,
+        /// `S^T` (saturating).
+        paths: u128,
+        /// Configured limit.
+        limit: u128,
+    },
+    /// An engine configuration option is invalid.
+    #[error("invalid engine configuration `{param}`: {reason}")]
+    InvalidConfig {
+        /// Option name.
+        param: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Models to compose do not share dimensions or order.
+    #[error("cannot compose models: model {index} has {what} {found}, model 0 has {expected}")]
+    IncompatibleModels {
+        /// Index of the offending model.
+        index: usize,
+        /// Which dimension (`state_dim`, `obs_dim`, `order`).
+        what: &'static str,
+        /// Value of model 0.
+        expected: usize,
+        /// Value of the offending model.
+        found: usize,
+    },
+    /// An unknown engine name was parsed.
+    #[error("unknown engine `{0}` (expected exact, viterbi, gpb1, gpb2 or variational)")]
+    UnknownEngine(String),
+    /// A hypothesis posterior supplied to the online Viterbi API is malformed.
+    #[error("online hypothesis (regime {regime}, prev {prev}): {reason}")]
+    BadHypothesis {
+        /// Regime `i`.
+        regime: usize,
+        /// Previous regime `j`.
+        prev: usize,
+        /// What is wrong.
+        reason: String,
+    },
+}

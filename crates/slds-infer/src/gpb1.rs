@@ -1,0 +1,197 @@
+//! GPB1 / IMM filter: one Gaussian per regime, mixed before predicting;
+//! `S` updates per step. Filtering only.
+
+use ndarray::{Array2, Array3, ArrayView1, ArrayView2};
+
+use crate::config::Gpb1Config;
+use crate::engine::{Engine, EngineKind, ObjectiveKind, SldsPosterior};
+use crate::kern::{self, Ws};
+use crate::model::Prepared;
+use crate::{InferError, SldsModel};
+
+/// One IMM step; shared with [`crate::online::OnlineGpb1`].
+#[derive(Clone, Debug)]
+pub(crate) struct Gpb1Core {
+    pub prep: Prepared,
+    pub t: usize,
+    pub logm: Vec<f64>,
+    pub m: Vec<f64>,
+    pub pc: Vec<f64>,
+    pub loglik: f64,
+    m_new: Vec<f64>,
+    p_new: Vec<f64>,
+    mix_m: Vec<f64>,
+    mix_p: Vec<f64>,
+    mp: Vec<f64>,
+    ppred: Vec<f64>,
+    lw: Vec<f64>,
+    col: Vec<f64>,
+    colw: Vec<f64>,
+    ybuf: Vec<f64>,
+    ws: Ws,
+}
+
+impl Gpb1Core {
+    pub(crate) fn new(prep: Prepared) -> Self {
+        let (s, p, m) = (prep.s, prep.p, prep.m);
+        Gpb1Core {
+            t: 0,
+            logm: vec![0.0; s],
+            m: vec![0.0; s * p],
+            pc: vec![0.0; s * p * p],
+            loglik: 0.0,
+            m_new: vec![0.0; s * p],
+            p_new: vec![0.0; s * p * p],
+            mix_m: vec![0.0; p],
+            mix_p: vec![0.0; p * p],
+            mp: vec![0.0; p],
+            ppred: vec![0.0; p * p],
+            lw: vec![0.0; s],
+            col: vec![0.0; s],
+            colw: vec![0.0; s],
+            ybuf: vec![0.0; m],
+            ws: Ws::new(p, m),
+            prep,
+        }
+    }
+
+    pub(crate) fn step(&mut self, y: ArrayView1<f64>) -> Result<f64, InferError> {
+        let (s, p) = (self.prep.s, self.prep.p);
+        let pp = p * p;
+        for (k, v) in y.iter().enumerate() {
+            self.ybuf[k] = *v;
+        }
+        for i in 0..s {
+            let prior;
+            if self.t == 0 {
+                self.mp.copy_from_slice(&self.prep.m0[i]);
+                self.ppred.copy_from_slice(&self.prep.v0[i]);
+                prior = self.prep.log_pi0[i];
+            } else {
+                for j in 0..s {
+                    self.col[j] = self.logm[j] + self.prep.log_z[j * s + i];
+                }
+                prior = kern::logsumexp(&self.col);
+                kern::softmax(&self.col, &mut self.colw);
+                kern::collapse(
+                    &self.colw,
+                    &self.m,
+                    &self.pc,
+                    p,
+                    &mut self.mix_m,
+                    &mut self.mix_p,
+                );
+                kern::predict(
+                    &mut self.ws,
+                    &self.mix_m,
+                    &self.mix_p,
+                    &self.prep.a[i],
+                    &self.prep.b[i],
+                    &self.prep.q[i],
+                    &mut self.mp,
+                    &mut self.ppred,
+                );
+            }
+            let l = kern::update(
+                &mut self.ws,
+                &self.mp,
+                &self.ppred,
+                &self.ybuf,
+                &self.prep.c[i],
+                &self.prep.d[i],
+                &self.prep.r[i],
+                &mut self.m_new[i * p..(i + 1) * p],
+                &mut self.p_new[i * pp..(i + 1) * pp],
+            )
+            .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
+                t: self.t,
+                regime: i,
+                pivot,
+            })?;
+            self.lw[i] = prior + l;
+        }
+        let inc = kern::logsumexp(&self.lw);
+        if !inc.is_finite() {
+            return Err(InferError::InvalidParameter {
+                param: "y",
+                reason: format!(
+                    "observation at time step {} has zero probability under every regime",
+                    self.t
+                ),
+            });
+        }
+        for i in 0..s {
+            self.logm[i] = self.lw[i] - inc;
+        }
+        std::mem::swap(&mut self.m, &mut self.m_new);
+        std::mem::swap(&mut self.pc, &mut self.p_new);
+        self.loglik += inc;
+        self.t += 1;
+        Ok(inc)
+    }
+}
+
+impl Engine for Gpb1Config {
+    fn kind(&self) -> EngineKind {
+        EngineKind::Gpb1
+    }
+
+    fn infer(&self, model: &SldsModel, y: ArrayView2<f64>) -> Result<SldsPosterior, InferError> {
+        let prep = Prepared::new(model, y)?;
+        let (s, n, p) = (prep.s, prep.n, prep.p);
+        let t = y.nrows();
+        let mut core = Gpb1Core::new(prep);
+        let mut sw = Array2::zeros((t, s));
+        let mut xi = Array2::zeros((s, s));
+        let mut mean = Array2::zeros((t, n));
+        let mut cov = Array3::zeros((t, n, n));
+        let mut w = vec![0.0f64; s];
+        let mut w_prev = vec![0.0f64; s];
+        let mut mm = vec![0.0; p];
+        let mut mp = vec![0.0; p * p];
+        let mut col = vec![0.0; s];
+        let mut cw = vec![0.0; s];
+        for tt in 0..t {
+            core.step(y.row(tt))?;
+            for i in 0..s {
+                w[i] = core.logm[i].exp();
+                sw[[tt, i]] = w[i];
+            }
+            if tt > 0 {
+                // filtered pairwise P(s_{t-1}=j, s_t=i | y_{0:t}) ∝ M_{t-1}[j] Z[j,i] L_i,
+                // i.e. M_t[i] × mixing weight of j given i.
+                for i in 0..s {
+                    for j in 0..s {
+                        col[j] = w_prev[j].ln() + core.prep.log_z[j * s + i];
+                    }
+                    kern::softmax(&col, &mut cw);
+                    for j in 0..s {
+                        xi[[j, i]] += w[i] * cw[j];
+                    }
+                }
+            }
+            kern::collapse(&w, &core.m, &core.pc, p, &mut mm, &mut mp);
+            for a in 0..n {
+                mean[[tt, a]] = mm[a];
+                for b in 0..n {
+                    cov[[tt, a, b]] = mp[a * p + b];
+                }
+            }
+            w_prev.copy_from_slice(&w);
+        }
+        Ok(SldsPosterior {
+            engine: EngineKind::Gpb1,
+            objective: core.loglik,
+            objective_kind: ObjectiveKind::ApproxLogLikelihood,
+            switch_marginals: sw,
+            expected_transitions: xi,
+            state_mean: mean,
+            state_cov: cov,
+            map_path: None,
+            iterations: None,
+            objective_trace: vec![core.loglik],
+            stats: None,
+            smoothed: false,
+        })
+    }
+}

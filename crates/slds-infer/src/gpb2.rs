@@ -1,0 +1,411 @@
+//! GPB2 filter and Kim smoother (slds-math §5, paper §3.3).
+//!
+//! Memory: the backward pass needs only the filtered collapsed Gaussians
+//! `m_{t|j}, P_{t|j}` and the filtered weights `M_t`; the covariances are stored
+//! packed (lower triangle). For `T = 10^6, S = 4, N = 8` (order 1) that is
+//! `T·S·(P + P(P+1)/2)·8 B = 10^6·4·44·8 B ≈ 1.41 GB`, plus the outputs
+//! (`E[x_t]`, `Cov(x_t)`, marginals: `10^6·(8 + 64 + 4)·8 B ≈ 0.61 GB`):
+//! about 2.0 GB in total. The smoothed per-regime Gaussians are kept for two
+//! steps only and the EM statistics are accumulated on the fly.
+
+use ndarray::{Array2, Array3, ArrayView1, ArrayView2};
+
+use crate::config::Gpb2Config;
+use crate::engine::{Engine, EngineKind, ObjectiveKind, SldsPosterior, SuffStats};
+use crate::kern::{self, Ws};
+use crate::lds::second;
+use crate::model::Prepared;
+use crate::{InferError, SldsModel};
+
+pub(crate) fn pack(p: &[f64], n: usize, out: &mut [f64]) {
+    let mut k = 0;
+    for i in 0..n {
+        for j in 0..=i {
+            out[k] = p[i * n + j];
+            k += 1;
+        }
+    }
+}
+
+pub(crate) fn unpack(pk: &[f64], n: usize, out: &mut [f64]) {
+    let mut k = 0;
+    for i in 0..n {
+        for j in 0..=i {
+            out[i * n + j] = pk[k];
+            out[j * n + i] = pk[k];
+            k += 1;
+        }
+    }
+}
+
+/// One step of the GPB2 filter; shared by the batch engine and
+/// [`crate::online::OnlineGpb2`].
+#[derive(Clone, Debug)]
+pub(crate) struct Gpb2Core {
+    pub prep: Prepared,
+    pub t: usize,
+    /// `log M_t[i]` (normalised).
+    pub logm: Vec<f64>,
+    pub m: Vec<f64>,
+    pub pc: Vec<f64>,
+    pub loglik: f64,
+    // pair buffers h = i*S + j (current i, previous j)
+    mp: Vec<f64>,
+    ppred: Vec<f64>,
+    hm: Vec<f64>,
+    hp: Vec<f64>,
+    lw: Vec<f64>,
+    wtmp: Vec<f64>,
+    ybuf: Vec<f64>,
+    ws: Ws,
+}
+
+impl Gpb2Core {
+    pub(crate) fn new(prep: Prepared) -> Self {
+        let (s, p, m) = (prep.s, prep.p, prep.m);
+        Gpb2Core {
+            t: 0,
+            logm: vec![0.0; s],
+            m: vec![0.0; s * p],
+            pc: vec![0.0; s * p * p],
+            loglik: 0.0,
+            mp: vec![0.0; p],
+            ppred: vec![0.0; p * p],
+            hm: vec![0.0; s * s * p],
+            hp: vec![0.0; s * s * p * p],
+            lw: vec![0.0; s * s],
+            wtmp: vec![0.0; s * s],
+            ybuf: vec![0.0; m],
+            ws: Ws::new(p, m),
+            prep,
+        }
+    }
+
+    /// Filter step with `y_t`; returns `log p(y_t | y_{0:t-1})` (approximate).
+    pub(crate) fn step(&mut self, y: ArrayView1<f64>) -> Result<f64, InferError> {
+        let (s, p) = (self.prep.s, self.prep.p);
+        let pp = p * p;
+        for (k, v) in y.iter().enumerate() {
+            self.ybuf[k] = *v;
+        }
+        let inc;
+        if self.t == 0 {
+            for i in 0..s {
+                let l = kern::update(
+                    &mut self.ws,
+                    &self.prep.m0[i],
+                    &self.prep.v0[i],
+                    &self.ybuf,
+                    &self.prep.c[i],
+                    &self.prep.d[i],
+                    &self.prep.r[i],
+                    &mut self.m[i * p..(i + 1) * p],
+                    &mut self.pc[i * pp..(i + 1) * pp],
+                )
+                .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
+                    t: 0,
+                    regime: i,
+                    pivot,
+                })?;
+                self.lw[i] = self.prep.log_pi0[i] + l;
+            }
+            inc = kern::logsumexp(&self.lw[..s]);
+            for i in 0..s {
+                self.logm[i] = self.lw[i] - inc;
+            }
+        } else {
+            for i in 0..s {
+                for j in 0..s {
+                    let h = i * s + j;
+                    let lz = self.prep.log_z[j * s + i];
+                    if self.logm[j] + lz == f64::NEG_INFINITY {
+                        self.lw[h] = f64::NEG_INFINITY;
+                        continue;
+                    }
+                    kern::predict(
+                        &mut self.ws,
+                        &self.m[j * p..(j + 1) * p],
+                        &self.pc[j * pp..(j + 1) * pp],
+                        &self.prep.a[i],
+                        &self.prep.b[i],
+                        &self.prep.q[i],
+                        &mut self.mp,
+                        &mut self.ppred,
+                    );
+                    let l = kern::update(
+                        &mut self.ws,
+                        &self.mp,
+                        &self.ppred,
+                        &self.ybuf,
+                        &self.prep.c[i],
+                        &self.prep.d[i],
+                        &self.prep.r[i],
+                        &mut self.hm[h * p..(h + 1) * p],
+                        &mut self.hp[h * pp..(h + 1) * pp],
+                    )
+                    .map_err(|pivot| {
+                        InferError::InnovationNotPositiveDefinite {
+                            t: self.t,
+                            regime: i,
+                            pivot,
+                        }
+                    })?;
+                    self.lw[h] = self.logm[j] + lz + l;
+                }
+            }
+            inc = kern::logsumexp(&self.lw);
+            for i in 0..s {
+                let row = &self.lw[i * s..(i + 1) * s];
+                self.logm[i] = kern::logsumexp(row) - inc;
+                kern::softmax(row, &mut self.wtmp[..s]);
+                kern::collapse(
+                    &self.wtmp[..s],
+                    &self.hm[i * s * p..(i + 1) * s * p],
+                    &self.hp[i * s * pp..(i + 1) * s * pp],
+                    p,
+                    &mut self.m[i * p..(i + 1) * p],
+                    &mut self.pc[i * pp..(i + 1) * pp],
+                );
+            }
+        }
+        if !inc.is_finite() {
+            return Err(InferError::InvalidParameter {
+                param: "y",
+                reason: format!(
+                    "observation at time step {} has zero probability under every regime",
+                    self.t
+                ),
+            });
+        }
+        self.loglik += inc;
+        self.t += 1;
+        Ok(inc)
+    }
+}
+
+impl Engine for Gpb2Config {
+    fn kind(&self) -> EngineKind {
+        EngineKind::Gpb2
+    }
+
+    fn infer(&self, model: &SldsModel, y: ArrayView2<f64>) -> Result<SldsPosterior, InferError> {
+        let prep = Prepared::new(model, y)?;
+        gpb2_run(prep, y)
+    }
+}
+
+pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosterior, InferError> {
+    let (s, n, p) = (prep.s, prep.n, prep.p);
+    let pp = p * p;
+    let pk = p * (p + 1) / 2;
+    let t = y.nrows();
+    // forward: store filtered per-regime Gaussians (covariances packed) and log M_t
+    let mut core = Gpb2Core::new(prep);
+    let mut f_logm = vec![0.0; t * s];
+    let mut f_m = vec![0.0; t * s * p];
+    let mut f_p = vec![0.0; t * s * pk];
+    for tt in 0..t {
+        core.step(y.row(tt))?;
+        f_logm[tt * s..(tt + 1) * s].copy_from_slice(&core.logm);
+        f_m[tt * s * p..(tt + 1) * s * p].copy_from_slice(&core.m);
+        for j in 0..s {
+            pack(
+                &core.pc[j * pp..(j + 1) * pp],
+                p,
+                &mut f_p[(tt * s + j) * pk..(tt * s + j + 1) * pk],
+            );
+        }
+    }
+    let loglik = core.loglik;
+    let prep = core.prep;
+    let mut ws = Ws::new(p, prep.m);
+
+    // backward
+    let mut sw = Array2::<f64>::zeros((t, s));
+    let mut xi = Array2::<f64>::zeros((s, s));
+    let mut mean = Array2::<f64>::zeros((t, n));
+    let mut cov = Array3::<f64>::zeros((t, n, n));
+    let mut stats = SuffStats::zeros(s, n, p);
+
+    // smoothed at t+1 (next) and t (cur)
+    let mut ms_next: Vec<f64> = f_m[(t - 1) * s * p..].to_vec();
+    let mut ps_next = vec![0.0; s * pp];
+    for j in 0..s {
+        unpack(
+            &f_p[((t - 1) * s + j) * pk..((t - 1) * s + j + 1) * pk],
+            p,
+            &mut ps_next[j * pp..(j + 1) * pp],
+        );
+    }
+    let mut w_next: Vec<f64> = f_logm[(t - 1) * s..].iter().map(|v| v.exp()).collect();
+    let mut ms_cur = vec![0.0; s * p];
+    let mut ps_cur = vec![0.0; s * pp];
+    let mut w_cur = vec![0.0; s];
+    // pair buffers h = j*S + k
+    let mut pm_pred = vec![0.0; p];
+    let mut pp_pred = vec![0.0; pp];
+    let mut hm = vec![0.0; s * s * p];
+    let mut hp = vec![0.0; s * s * pp];
+    let mut hv = vec![0.0; s * s * pp];
+    let mut mst = vec![0.0; s * s];
+    let mut col = vec![0.0; s];
+    let mut colw = vec![0.0; s];
+    let mut fp_j = vec![0.0; s * pp];
+    let mut zz = vec![0.0; pp];
+    let mut zzp = vec![0.0; pp];
+    let mut zpzp = vec![0.0; pp];
+    let mut mix_m = vec![0.0; p];
+    let mut mix_p = vec![0.0; pp];
+
+    let write_out = |tt: usize,
+                     w: &[f64],
+                     ms: &[f64],
+                     ps: &[f64],
+                     sw: &mut Array2<f64>,
+                     mean: &mut Array2<f64>,
+                     cov: &mut Array3<f64>,
+                     mix_m: &mut [f64],
+                     mix_p: &mut [f64]| {
+        kern::collapse(w, ms, ps, p, mix_m, mix_p);
+        for j in 0..s {
+            sw[[tt, j]] = w[j];
+        }
+        for a in 0..n {
+            mean[[tt, a]] = mix_m[a];
+            for b in 0..n {
+                cov[[tt, a, b]] = mix_p[a * p + b];
+            }
+        }
+    };
+    write_out(
+        t - 1,
+        &w_next,
+        &ms_next,
+        &ps_next,
+        &mut sw,
+        &mut mean,
+        &mut cov,
+        &mut mix_m,
+        &mut mix_p,
+    );
+
+    for tt in (0..t.saturating_sub(1)).rev() {
+        let fm = &f_m[tt * s * p..(tt + 1) * s * p];
+        let logm = &f_logm[tt * s..(tt + 1) * s];
+        for j in 0..s {
+            unpack(
+                &f_p[(tt * s + j) * pk..(tt * s + j + 1) * pk],
+                p,
+                &mut fp_j[j * pp..(j + 1) * pp],
+            );
+        }
+        // U[j,k] from the FILTERED weights M_t (Kim's approximation)
+        for k in 0..s {
+            for j in 0..s {
+                col[j] = logm[j] + prep.log_z[j * s + k];
+            }
+            kern::softmax(&col, &mut colw);
+            for j in 0..s {
+                mst[j * s + k] = colw[j] * w_next[k];
+            }
+        }
+        for j in 0..s {
+            for k in 0..s {
+                let h = j * s + k;
+                if mst[h] == 0.0 {
+                    // zero-weight pair: keep the buffers finite, they get weight 0
+                    hm[h * p..(h + 1) * p].copy_from_slice(&fm[j * p..(j + 1) * p]);
+                    hp[h * pp..(h + 1) * pp].copy_from_slice(&fp_j[j * pp..(j + 1) * pp]);
+                    continue;
+                }
+                kern::predict(
+                    &mut ws,
+                    &fm[j * p..(j + 1) * p],
+                    &fp_j[j * pp..(j + 1) * pp],
+                    &prep.a[k],
+                    &prep.b[k],
+                    &prep.q[k],
+                    &mut pm_pred,
+                    &mut pp_pred,
+                );
+                kern::rts(
+                    &mut ws,
+                    &fm[j * p..(j + 1) * p],
+                    &fp_j[j * pp..(j + 1) * pp],
+                    &prep.a[k],
+                    &pm_pred,
+                    &pp_pred,
+                    &ms_next[k * p..(k + 1) * p],
+                    &ps_next[k * pp..(k + 1) * pp],
+                    &mut hm[h * p..(h + 1) * p],
+                    &mut hp[h * pp..(h + 1) * pp],
+                    &mut hv[h * pp..(h + 1) * pp],
+                )
+                .map_err(|pivot| InferError::PredictedNotPositiveDefinite {
+                    t: tt + 1,
+                    regime: k,
+                    pivot,
+                })?;
+                // statistics for the step t -> t+1 in regime k, weight Ms_{t,t+1}[j,k]
+                let ez = &ms_next[k * p..(k + 1) * p];
+                let ezp = &hm[h * p..(h + 1) * p];
+                second(ez, &ps_next[k * pp..(k + 1) * pp], &mut zz);
+                second(ezp, &hp[h * pp..(h + 1) * pp], &mut zpzp);
+                zzp.copy_from_slice(&hv[h * pp..(h + 1) * pp]);
+                kern::add_outer(&mut zzp, 1.0, ez, ezp);
+                stats.add_transition(k, mst[h], n, ez, ezp, &zz, &zzp, &zpzp);
+                xi[[j, k]] += mst[h];
+            }
+        }
+        for j in 0..s {
+            let row = &mst[j * s..(j + 1) * s];
+            let tot: f64 = row.iter().sum();
+            w_cur[j] = tot;
+            if tot > 0.0 {
+                for k in 0..s {
+                    colw[k] = row[k] / tot;
+                }
+            } else {
+                colw.fill(1.0 / s as f64);
+            }
+            kern::collapse(
+                &colw,
+                &hm[j * s * p..(j + 1) * s * p],
+                &hp[j * s * pp..(j + 1) * s * pp],
+                p,
+                &mut ms_cur[j * p..(j + 1) * p],
+                &mut ps_cur[j * pp..(j + 1) * pp],
+            );
+        }
+        write_out(
+            tt, &w_cur, &ms_cur, &ps_cur, &mut sw, &mut mean, &mut cov, &mut mix_m, &mut mix_p,
+        );
+        std::mem::swap(&mut ms_cur, &mut ms_next);
+        std::mem::swap(&mut ps_cur, &mut ps_next);
+        std::mem::swap(&mut w_cur, &mut w_next);
+    }
+    // t = 0 statistics (now in *_next)
+    for j in 0..s {
+        second(
+            &ms_next[j * p..(j + 1) * p],
+            &ps_next[j * pp..(j + 1) * pp],
+            &mut zz,
+        );
+        stats.add_init(j, w_next[j], &ms_next[j * p..(j + 1) * p], &zz);
+    }
+    stats.finish_init(&prep.m0, &prep.v0);
+    Ok(SldsPosterior {
+        engine: EngineKind::Gpb2,
+        objective: loglik,
+        objective_kind: ObjectiveKind::ApproxLogLikelihood,
+        switch_marginals: sw,
+        expected_transitions: xi,
+        state_mean: mean,
+        state_cov: cov,
+        map_path: None,
+        iterations: None,
+        objective_trace: vec![loglik],
+        stats: Some(stats),
+        smoothed: true,
+    })
+}

@@ -1,0 +1,169 @@
+//! Kalman filter + RTS smoother along a fixed switching path (used by the exact
+//! and Viterbi engines). Buffers are allocated once and reused across paths.
+
+use ndarray::ArrayView2;
+
+use crate::engine::SuffStats;
+use crate::kern::{self, Ws};
+use crate::model::Prepared;
+use crate::InferError;
+
+pub(crate) struct PathLds {
+    t: usize,
+    p: usize,
+    pub pm: Vec<f64>,
+    pub pp: Vec<f64>,
+    pub fm: Vec<f64>,
+    pub fp: Vec<f64>,
+    pub sm: Vec<f64>,
+    pub sp: Vec<f64>,
+    pub cross: Vec<f64>,
+    ws: Ws,
+    zz: Vec<f64>,
+    zzp: Vec<f64>,
+    zpzp: Vec<f64>,
+}
+
+impl PathLds {
+    pub(crate) fn new(prep: &Prepared, t: usize) -> Self {
+        let p = prep.p;
+        PathLds {
+            t,
+            p,
+            pm: vec![0.0; t * p],
+            pp: vec![0.0; t * p * p],
+            fm: vec![0.0; t * p],
+            fp: vec![0.0; t * p * p],
+            sm: vec![0.0; t * p],
+            sp: vec![0.0; t * p * p],
+            cross: vec![0.0; t.saturating_sub(1) * p * p],
+            ws: Ws::new(p, prep.m),
+            zz: vec![0.0; p * p],
+            zzp: vec![0.0; p * p],
+            zpzp: vec![0.0; p * p],
+        }
+    }
+
+    /// Filter along `path`; returns `log p(Y | path)`.
+    pub(crate) fn filter(
+        &mut self,
+        prep: &Prepared,
+        path: &[usize],
+        y: ArrayView2<f64>,
+    ) -> Result<f64, InferError> {
+        let p = self.p;
+        let pp = p * p;
+        let mut ll = 0.0;
+        let mut ybuf = vec![0.0; prep.m];
+        for tt in 0..self.t {
+            let i = path[tt];
+            if tt == 0 {
+                self.pm[..p].copy_from_slice(&prep.m0[i]);
+                self.pp[..pp].copy_from_slice(&prep.v0[i]);
+            } else {
+                let (fm_prev, pm_cur) = (
+                    &self.fm[(tt - 1) * p..tt * p],
+                    &mut self.pm[tt * p..(tt + 1) * p],
+                );
+                let (fp_prev, pp_cur) = (
+                    &self.fp[(tt - 1) * pp..tt * pp],
+                    &mut self.pp[tt * pp..(tt + 1) * pp],
+                );
+                kern::predict(
+                    &mut self.ws,
+                    fm_prev,
+                    fp_prev,
+                    &prep.a[i],
+                    &prep.b[i],
+                    &prep.q[i],
+                    pm_cur,
+                    pp_cur,
+                );
+            }
+            for (k, v) in y.row(tt).iter().enumerate() {
+                ybuf[k] = *v;
+            }
+            ll += kern::update(
+                &mut self.ws,
+                &self.pm[tt * p..(tt + 1) * p],
+                &self.pp[tt * pp..(tt + 1) * pp],
+                &ybuf,
+                &prep.c[i],
+                &prep.d[i],
+                &prep.r[i],
+                &mut self.fm[tt * p..(tt + 1) * p],
+                &mut self.fp[tt * pp..(tt + 1) * pp],
+            )
+            .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
+                t: tt,
+                regime: i,
+                pivot,
+            })?;
+        }
+        Ok(ll)
+    }
+
+    /// RTS smoother after [`PathLds::filter`].
+    pub(crate) fn smooth(&mut self, prep: &Prepared, path: &[usize]) -> Result<(), InferError> {
+        let p = self.p;
+        let pp = p * p;
+        let t = self.t;
+        self.sm[(t - 1) * p..].copy_from_slice(&self.fm[(t - 1) * p..]);
+        self.sp[(t - 1) * pp..].copy_from_slice(&self.fp[(t - 1) * pp..]);
+        for tt in (0..t.saturating_sub(1)).rev() {
+            let k = path[tt + 1];
+            let (sm_cur, sm_next) = self.sm.split_at_mut((tt + 1) * p);
+            let (sp_cur, sp_next) = self.sp.split_at_mut((tt + 1) * pp);
+            kern::rts(
+                &mut self.ws,
+                &self.fm[tt * p..(tt + 1) * p],
+                &self.fp[tt * pp..(tt + 1) * pp],
+                &prep.a[k],
+                &self.pm[(tt + 1) * p..(tt + 2) * p],
+                &self.pp[(tt + 1) * pp..(tt + 2) * pp],
+                &sm_next[..p],
+                &sp_next[..pp],
+                &mut sm_cur[tt * p..],
+                &mut sp_cur[tt * pp..],
+                &mut self.cross[tt * pp..(tt + 1) * pp],
+            )
+            .map_err(|pivot| InferError::PredictedNotPositiveDefinite {
+                t: tt + 1,
+                regime: k,
+                pivot,
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Add `weight ×` this path's smoothed statistics.
+    pub(crate) fn add_stats(
+        &mut self,
+        stats: &mut SuffStats,
+        n: usize,
+        path: &[usize],
+        weight: f64,
+    ) {
+        let p = self.p;
+        let pp = p * p;
+        // t = 0
+        second(&self.sm[..p], &self.sp[..pp], &mut self.zz);
+        stats.add_init(path[0], weight, &self.sm[..p], &self.zz);
+        for tt in 1..self.t {
+            let m = &self.sm[tt * p..(tt + 1) * p];
+            let mp = &self.sm[(tt - 1) * p..tt * p];
+            second(m, &self.sp[tt * pp..(tt + 1) * pp], &mut self.zz);
+            second(mp, &self.sp[(tt - 1) * pp..tt * pp], &mut self.zpzp);
+            self.zzp
+                .copy_from_slice(&self.cross[(tt - 1) * pp..tt * pp]);
+            kern::add_outer(&mut self.zzp, 1.0, m, mp);
+            stats.add_transition(path[tt], weight, n, m, mp, &self.zz, &self.zzp, &self.zpzp);
+        }
+    }
+}
+
+/// `out = P + m mᵀ`.
+pub(crate) fn second(m: &[f64], p: &[f64], out: &mut [f64]) {
+    out.copy_from_slice(p);
+    kern::add_outer(out, 1.0, m, m);
+}

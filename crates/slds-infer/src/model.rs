@@ -1,0 +1,558 @@
+//! The SLDS model (slds-math §1), its validation, sampler and composition (§8).
+
+use ndarray::{s, Array1, Array2, ArrayView1, ArrayView2};
+use rand::Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use slds_markov::MarkovChain;
+
+use crate::kern;
+use crate::InferError;
+
+/// Relative tolerance of the symmetry check on covariances:
+/// `|a_ij − a_ji| ≤ SYMMETRY_TOL · max(1, |a_ij|, |a_ji|)`.
+pub const SYMMETRY_TOL: f64 = 1e-9;
+
+/// Dynamics of one regime: `x_t = A1 x_{t-1} + … + Ap x_{t-p} + b + v`, `v ~ N(0, Q)`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Dynamics {
+    /// `N × N·p`: `[A1 … Ap]`.
+    pub a: Array2<f64>,
+    /// Bias, length `N`.
+    pub b: Array1<f64>,
+    /// Process noise covariance, `N × N` SPD.
+    pub q: Array2<f64>,
+}
+
+/// Prior of the stacked initial state `z_0 = [x_0; x_{-1}; …; x_{-p+1}]` for one regime.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InitialState {
+    /// Mean, length `N·p`.
+    pub mean: Array1<f64>,
+    /// Covariance, `N·p × N·p` SPD.
+    pub cov: Array2<f64>,
+}
+
+/// Observation model `y_t = C x_t + d + w`, `w ~ N(0, R)`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Emission {
+    /// `M × N`.
+    pub c: Array2<f64>,
+    /// Offset, length `M`.
+    pub d: Array1<f64>,
+    /// Observation noise covariance, `M × M` SPD.
+    pub r: Array2<f64>,
+}
+
+/// Shared or per-regime emission.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum EmissionSpec {
+    /// One emission for all regimes (the paper's model).
+    Shared(Emission),
+    /// One emission per regime.
+    PerRegime(Vec<Emission>),
+}
+
+impl EmissionSpec {
+    /// The emission of regime `i`.
+    pub fn get(&self, i: usize) -> &Emission {
+        match self {
+            EmissionSpec::Shared(e) => e,
+            EmissionSpec::PerRegime(v) => &v[i],
+        }
+    }
+}
+
+/// A switching linear dynamic system of order `p`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SldsModel {
+    /// The switching chain `(pi0, Z)`.
+    pub chain: MarkovChain,
+    /// Autoregressive order `p ≥ 1`.
+    pub order: usize,
+    /// Per-regime dynamics.
+    pub dynamics: Vec<Dynamics>,
+    /// Per-regime initial-state prior.
+    pub initial: Vec<InitialState>,
+    /// Observation model.
+    pub emission: EmissionSpec,
+}
+
+/// A sampled sequence.
+#[derive(Clone, Debug)]
+pub struct Sample {
+    /// Regimes `s_t`.
+    pub s: Vec<usize>,
+    /// States, `T × N`.
+    pub x: Array2<f64>,
+    /// Observations, `T × M`.
+    pub y: Array2<f64>,
+}
+
+fn shape_err(param: String, expected: &[usize], found: &[usize]) -> InferError {
+    InferError::ShapeMismatch {
+        param,
+        expected: expected.to_vec(),
+        found: found.to_vec(),
+    }
+}
+
+fn check_vec(param: impl Fn() -> String, v: ArrayView1<f64>, len: usize) -> Result<(), InferError> {
+    if v.len() != len {
+        return Err(shape_err(param(), &[len], v.shape()));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(InferError::NonFinite {
+            param: param(),
+            index: vec![i],
+        });
+    }
+    Ok(())
+}
+
+fn check_mat(
+    param: impl Fn() -> String,
+    a: ArrayView2<f64>,
+    r: usize,
+    c: usize,
+) -> Result<(), InferError> {
+    if a.dim() != (r, c) {
+        return Err(shape_err(param(), &[r, c], a.shape()));
+    }
+    for ((i, j), x) in a.indexed_iter() {
+        if !x.is_finite() {
+            return Err(InferError::NonFinite {
+                param: param(),
+                index: vec![i, j],
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Check that `a` is `n × n`, finite, symmetric within [`SYMMETRY_TOL`] and positive definite.
+pub fn check_spd(
+    param: impl Fn() -> String,
+    a: ArrayView2<f64>,
+    n: usize,
+) -> Result<(), InferError> {
+    check_mat(&param, a, n, n)?;
+    for i in 0..n {
+        for j in 0..i {
+            let (x, y) = (a[[i, j]], a[[j, i]]);
+            if (x - y).abs() > SYMMETRY_TOL * 1f64.max(x.abs()).max(y.abs()) {
+                return Err(InferError::NotSymmetric {
+                    param: param(),
+                    row: i,
+                    col: j,
+                });
+            }
+        }
+    }
+    let flat: Vec<f64> = a.iter().copied().collect();
+    let mut l = vec![0.0; n * n];
+    kern::cholesky(&flat, n, &mut l).map_err(|pivot| InferError::NotPositiveDefinite {
+        param: param(),
+        pivot,
+    })
+}
+
+fn check_emission(e: &Emission, name: &str, n: usize, m: usize) -> Result<(), InferError> {
+    check_mat(|| format!("{name}.c"), e.c.view(), m, n)?;
+    check_vec(|| format!("{name}.d"), e.d.view(), m)?;
+    check_spd(|| format!("{name}.r"), e.r.view(), m)
+}
+
+impl SldsModel {
+    /// Build and validate a model (see [`SldsModel::validate`]).
+    pub fn new(
+        chain: MarkovChain,
+        order: usize,
+        dynamics: Vec<Dynamics>,
+        initial: Vec<InitialState>,
+        emission: EmissionSpec,
+    ) -> Result<Self, InferError> {
+        let m = SldsModel {
+            chain,
+            order,
+            dynamics,
+            initial,
+            emission,
+        };
+        m.validate()?;
+        Ok(m)
+    }
+
+    /// Check every shape, finiteness, symmetry and positive definiteness.
+    /// Errors name the regime and parameter, e.g. `dynamics[1].q`.
+    pub fn validate(&self) -> Result<(), InferError> {
+        let s = self.chain.num_states();
+        if self.order == 0 {
+            return Err(InferError::InvalidParameter {
+                param: "order",
+                reason: "the autoregressive order must be at least 1".into(),
+            });
+        }
+        if self.dynamics.len() != s {
+            return Err(InferError::RegimeCount {
+                param: "dynamics",
+                expected: s,
+                found: self.dynamics.len(),
+            });
+        }
+        if self.initial.len() != s {
+            return Err(InferError::RegimeCount {
+                param: "initial",
+                expected: s,
+                found: self.initial.len(),
+            });
+        }
+        let n = self.dynamics[0].q.nrows();
+        if n == 0 {
+            return Err(InferError::InvalidParameter {
+                param: "state_dim",
+                reason: "the state dimension N must be at least 1".into(),
+            });
+        }
+        let p = self.order;
+        for (i, dy) in self.dynamics.iter().enumerate() {
+            check_mat(|| format!("dynamics[{i}].a"), dy.a.view(), n, n * p)?;
+            check_vec(|| format!("dynamics[{i}].b"), dy.b.view(), n)?;
+            check_spd(|| format!("dynamics[{i}].q"), dy.q.view(), n)?;
+        }
+        for (i, init) in self.initial.iter().enumerate() {
+            check_vec(|| format!("initial[{i}].mean"), init.mean.view(), n * p)?;
+            check_spd(|| format!("initial[{i}].cov"), init.cov.view(), n * p)?;
+        }
+        match &self.emission {
+            EmissionSpec::Shared(e) => {
+                let m = e.c.nrows();
+                if m == 0 {
+                    return Err(InferError::InvalidParameter {
+                        param: "obs_dim",
+                        reason: "the observation dimension M must be at least 1".into(),
+                    });
+                }
+                check_emission(e, "emission", n, m)?;
+            }
+            EmissionSpec::PerRegime(v) => {
+                if v.len() != s {
+                    return Err(InferError::RegimeCount {
+                        param: "emission",
+                        expected: s,
+                        found: v.len(),
+                    });
+                }
+                let m = v[0].c.nrows();
+                if m == 0 {
+                    return Err(InferError::InvalidParameter {
+                        param: "obs_dim",
+                        reason: "the observation dimension M must be at least 1".into(),
+                    });
+                }
+                for (i, e) in v.iter().enumerate() {
+                    check_emission(e, &format!("emission[{i}]"), n, m)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of regimes `S`.
+    pub fn num_regimes(&self) -> usize {
+        self.chain.num_states()
+    }
+    /// State dimension `N`.
+    pub fn state_dim(&self) -> usize {
+        self.dynamics[0].q.nrows()
+    }
+    /// Observation dimension `M`.
+    pub fn obs_dim(&self) -> usize {
+        self.emission.get(0).c.nrows()
+    }
+    /// Autoregressive order `p`.
+    pub fn order(&self) -> usize {
+        self.order
+    }
+    /// Stacked state dimension `N·p`.
+    pub fn stacked_dim(&self) -> usize {
+        self.state_dim() * self.order
+    }
+
+    /// `(Ã_i, b̃_i, Q̃_i)` of the first-order form on `z_t = [x_t; …; x_{t-p+1}]`
+    /// (slds-math §1); `Q̃_i = blkdiag(Q_i, 0, …)` is singular for `p > 1`.
+    pub fn stacked_dynamics(&self, i: usize) -> (Array2<f64>, Array1<f64>, Array2<f64>) {
+        let n = self.state_dim();
+        let pn = self.stacked_dim();
+        let d = &self.dynamics[i];
+        let mut a = Array2::zeros((pn, pn));
+        a.slice_mut(s![..n, ..]).assign(&d.a);
+        for k in n..pn {
+            a[[k, k - n]] = 1.0;
+        }
+        let mut b = Array1::zeros(pn);
+        b.slice_mut(s![..n]).assign(&d.b);
+        let mut q = Array2::zeros((pn, pn));
+        q.slice_mut(s![..n, ..n]).assign(&d.q);
+        (a, b, q)
+    }
+
+    /// `(C̃_i, d_i, R_i)` with `C̃_i = [C_i 0 … 0]` (`M × N·p`).
+    pub fn stacked_emission(&self, i: usize) -> (Array2<f64>, Array1<f64>, Array2<f64>) {
+        let e = self.emission.get(i);
+        let mut c = Array2::zeros((self.obs_dim(), self.stacked_dim()));
+        c.slice_mut(s![.., ..self.state_dim()]).assign(&e.c);
+        (c, e.d.clone(), e.r.clone())
+    }
+
+    /// Sample regimes, states and observations for `t` steps.
+    ///
+    /// Panics only if the model was mutated into an invalid state after
+    /// validation (covariances not positive definite).
+    pub fn sample(&self, t: usize, rng: &mut impl Rng) -> Sample {
+        let n = self.state_dim();
+        let mdim = self.obs_dim();
+        let p = self.order;
+        let pn = n * p;
+        let s = self.chain.sample(t, rng);
+        let mut x = Array2::zeros((t, n));
+        let mut y = Array2::zeros((t, mdim));
+        if t == 0 {
+            return Sample { s, x, y };
+        }
+        let chol = |a: &Array2<f64>| -> Array2<f64> {
+            let k = a.nrows();
+            let flat: Vec<f64> = a.iter().copied().collect();
+            let mut l = vec![0.0; k * k];
+            kern::cholesky(&flat, k, &mut l).expect("validated covariance");
+            Array2::from_shape_vec((k, k), l).expect("shape")
+        };
+        let draw = |l: &Array2<f64>, rng: &mut dyn rand::RngCore| -> Array1<f64> {
+            let e: Array1<f64> = (0..l.nrows())
+                .map(|_| rng.sample::<f64, _>(StandardNormal))
+                .collect();
+            l.dot(&e)
+        };
+        let lq: Vec<Array2<f64>> = self.dynamics.iter().map(|d| chol(&d.q)).collect();
+        let lr: Vec<Array2<f64>> = (0..self.num_regimes())
+            .map(|i| chol(&self.emission.get(i).r))
+            .collect();
+        let init = &self.initial[s[0]];
+        let mut z = &init.mean + &draw(&chol(&init.cov), rng);
+        for tt in 0..t {
+            let i = s[tt];
+            if tt > 0 {
+                let d = &self.dynamics[i];
+                let xn = d.a.dot(&z) + &d.b + draw(&lq[i], rng);
+                // shift the stack
+                for k in (n..pn).rev() {
+                    z[k] = z[k - n];
+                }
+                z.slice_mut(s![..n]).assign(&xn);
+            }
+            let xt = z.slice(s![..n]).to_owned();
+            let e = self.emission.get(i);
+            let yt = e.c.dot(&xt) + &e.d + draw(&lr[i], rng);
+            x.row_mut(tt).assign(&xt);
+            y.row_mut(tt).assign(&yt);
+        }
+        Sample { s, x, y }
+    }
+
+    /// Check an observation matrix against the model: `T ≥ 1`, `M` columns, no
+    /// infinite entries (NaN = missing is allowed).
+    pub fn check_observations(&self, y: ArrayView2<f64>) -> Result<(), InferError> {
+        if y.nrows() == 0 {
+            return Err(InferError::EmptySequence);
+        }
+        if y.ncols() != self.obs_dim() {
+            return Err(InferError::ObservationDim {
+                expected: self.obs_dim(),
+                found: y.ncols(),
+            });
+        }
+        for ((t, k), v) in y.indexed_iter() {
+            if v.is_infinite() {
+                return Err(InferError::NonFiniteObservation { t, component: k });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A model composed of blocks (slds-math §8).
+#[derive(Clone, Debug)]
+pub struct Composite {
+    /// The composed model.
+    pub model: SldsModel,
+    /// Block `b` is regimes `offsets[b]..offsets[b+1]`.
+    pub offsets: Vec<usize>,
+}
+
+/// Compose models (e.g. walk, jog) into one with a block chain
+/// (`slds_markov::compose_blocks(…, eps)`). All parts must share `N`, `M` and the
+/// order; the emission stays `Shared` if all parts share an identical shared
+/// emission, else it becomes `PerRegime`.
+pub fn compose(models: &[&SldsModel], eps: f64) -> Result<Composite, InferError> {
+    if models.is_empty() {
+        return Err(InferError::InvalidParameter {
+            param: "models",
+            reason: "at least one model is required".into(),
+        });
+    }
+    let m0 = models[0];
+    for (k, m) in models.iter().enumerate() {
+        m.validate()?;
+        for (what, e, f) in [
+            ("state_dim", m0.state_dim(), m.state_dim()),
+            ("obs_dim", m0.obs_dim(), m.obs_dim()),
+            ("order", m0.order, m.order),
+        ] {
+            if e != f {
+                return Err(InferError::IncompatibleModels {
+                    index: k,
+                    what,
+                    expected: e,
+                    found: f,
+                });
+            }
+        }
+    }
+    let chains: Vec<&MarkovChain> = models.iter().map(|m| &m.chain).collect();
+    let bc = slds_markov::compose_blocks(&chains, eps)?;
+    let dynamics = models
+        .iter()
+        .flat_map(|m| m.dynamics.iter().cloned())
+        .collect();
+    let initial = models
+        .iter()
+        .flat_map(|m| m.initial.iter().cloned())
+        .collect();
+    let shared = match &m0.emission {
+        EmissionSpec::Shared(e0) => models
+            .iter()
+            .all(|m| matches!(&m.emission, EmissionSpec::Shared(e) if e == e0))
+            .then(|| e0.clone()),
+        EmissionSpec::PerRegime(_) => None,
+    };
+    let emission = match shared {
+        Some(e) => EmissionSpec::Shared(e),
+        None => EmissionSpec::PerRegime(
+            models
+                .iter()
+                .flat_map(|m| (0..m.num_regimes()).map(|i| m.emission.get(i).clone()))
+                .collect(),
+        ),
+    };
+    let model = SldsModel::new(bc.chain, m0.order, dynamics, initial, emission)?;
+    Ok(Composite {
+        model,
+        offsets: bc.offsets,
+    })
+}
+
+/// Label each frame by the block with the largest posterior mass
+/// `Σ_{i ∈ block} P(s_t = i | Y)` (`marginals: T × S`, `offsets` as in [`Composite`],
+/// with the final `S` entry). For a MAP path, pass its one-hot marginals or use
+/// [`path_block_labels`].
+pub fn block_labels(marginals: ArrayView2<f64>, offsets: &[usize]) -> Vec<usize> {
+    let nb = offsets.len().saturating_sub(1);
+    marginals
+        .rows()
+        .into_iter()
+        .map(|row| {
+            let mut best = 0;
+            let mut best_mass = f64::NEG_INFINITY;
+            for b in 0..nb {
+                let hi = offsets[b + 1].min(row.len());
+                let lo = offsets[b].min(hi);
+                let mass: f64 = row.slice(s![lo..hi]).sum();
+                if mass > best_mass {
+                    best_mass = mass;
+                    best = b;
+                }
+            }
+            best
+        })
+        .collect()
+}
+
+/// Block label of every regime of a path (e.g. a Viterbi MAP path).
+pub fn path_block_labels(path: &[usize], offsets: &[usize]) -> Vec<usize> {
+    path.iter()
+        .map(|&i| {
+            offsets
+                .windows(2)
+                .position(|w| i >= w[0] && i < w[1])
+                .unwrap_or(0)
+        })
+        .collect()
+}
+
+/// Row-major, pre-stacked copies of the model's matrices used by the engines.
+#[derive(Clone, Debug)]
+pub(crate) struct Prepared {
+    pub s: usize,
+    pub n: usize,
+    pub m: usize,
+    pub p: usize,
+    pub a: Vec<Vec<f64>>,
+    pub b: Vec<Vec<f64>>,
+    pub q: Vec<Vec<f64>>,
+    pub m0: Vec<Vec<f64>>,
+    pub v0: Vec<Vec<f64>>,
+    pub c: Vec<Vec<f64>>,
+    pub d: Vec<Vec<f64>>,
+    pub r: Vec<Vec<f64>>,
+    pub log_pi0: Vec<f64>,
+    pub log_z: Vec<f64>,
+}
+
+fn flat2(a: &Array2<f64>) -> Vec<f64> {
+    a.iter().copied().collect()
+}
+
+impl Prepared {
+    /// Validate the model and the observations, then stack.
+    pub(crate) fn new(model: &SldsModel, y: ArrayView2<f64>) -> Result<Self, InferError> {
+        model.validate()?;
+        model.check_observations(y)?;
+        Ok(Self::from_model(model))
+    }
+
+    pub(crate) fn from_model(model: &SldsModel) -> Self {
+        let s = model.num_regimes();
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        let mut q = Vec::new();
+        let mut c = Vec::new();
+        let mut d = Vec::new();
+        let mut r = Vec::new();
+        for i in 0..s {
+            let (ai, bi, qi) = model.stacked_dynamics(i);
+            a.push(flat2(&ai));
+            b.push(bi.to_vec());
+            q.push(flat2(&qi));
+            let (ci, di, ri) = model.stacked_emission(i);
+            c.push(flat2(&ci));
+            d.push(di.to_vec());
+            r.push(flat2(&ri));
+        }
+        Prepared {
+            s,
+            n: model.state_dim(),
+            m: model.obs_dim(),
+            p: model.stacked_dim(),
+            a,
+            b,
+            q,
+            m0: model.initial.iter().map(|x| x.mean.to_vec()).collect(),
+            v0: model.initial.iter().map(|x| flat2(&x.cov)).collect(),
+            c,
+            d,
+            r,
+            log_pi0: model.chain.log_pi0().to_vec(),
+            log_z: model.chain.log_transition().iter().copied().collect(),
+        }
+    }
+}
