@@ -1,0 +1,184 @@
+//! Bad input comes back as the right typed error, never a panic.
+use ndarray::{array, Array1, Array2};
+use slds_gauss::*;
+
+fn model() -> Lgssm {
+    let init = Gaussian::new(array![0.0, 0.0], Array2::eye(2)).unwrap();
+    let em = Emission::new(array![[1.0, 0.0]], array![0.0], array![[0.5]]).unwrap();
+    Lgssm::time_invariant(
+        init,
+        Array2::eye(2) * 0.9,
+        Array1::zeros(2),
+        Array2::eye(2) * 0.1,
+        em,
+    )
+    .unwrap()
+}
+
+#[test]
+fn gaussian_bad_input() {
+    assert!(
+        matches!(Gaussian::new(array![0.0, 0.0], Array2::eye(3)), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "cov")
+    );
+    assert!(
+        matches!(Gaussian::new(array![0.0, f64::NAN], Array2::eye(2)), Err(GaussError::NonFinite { ref param, ref index }) if param == "mean" && index == &vec![1])
+    );
+    assert!(
+        matches!(Gaussian::new(array![0.0, 0.0], array![[1.0, f64::INFINITY], [0.0, 1.0]]), Err(GaussError::NonFinite { ref param, .. }) if param == "cov")
+    );
+    assert!(
+        matches!(Gaussian::new(array![0.0, 0.0], array![[1.0, 0.2], [0.1, 1.0]]), Err(GaussError::NotSymmetric { ref param, row: 1, col: 0 }) if param == "cov")
+    );
+    assert_eq!(
+        Gaussian::new(array![0.0, 0.0], array![[1.0, 2.0], [2.0, 1.0]]),
+        Err(GaussError::NotPositiveDefinite {
+            param: "cov".into(),
+            pivot: 1
+        })
+    );
+    let g = Gaussian::new(array![0.0, 0.0], Array2::eye(2)).unwrap();
+    assert!(
+        matches!(g.log_pdf(array![1.0].view()), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "x")
+    );
+}
+
+#[test]
+fn model_bad_input() {
+    assert!(
+        matches!(Dynamics::new(Array2::eye(2), Array1::zeros(3), Array2::eye(2)), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "b")
+    );
+    assert!(
+        matches!(Dynamics::new(Array2::zeros((2, 3)), Array1::zeros(2), Array2::eye(2)), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "a")
+    );
+    assert!(
+        matches!(Dynamics::new(Array2::eye(2), Array1::zeros(2), array![[1.0, 0.0], [0.0, -0.1]]), Err(GaussError::NotPositiveSemiDefinite { ref param, index: 1 }) if param == "q")
+    );
+    assert!(
+        matches!(Dynamics::new(array![[f64::NAN, 0.0], [0.0, 1.0]], Array1::zeros(2), Array2::eye(2)), Err(GaussError::NonFinite { ref param, .. }) if param == "a")
+    );
+    // singular PSD Q is allowed
+    Dynamics::new(
+        Array2::eye(2),
+        Array1::zeros(2),
+        array![[1.0, 0.0], [0.0, 0.0]],
+    )
+    .unwrap();
+    assert!(
+        matches!(Emission::new(array![[1.0, 0.0]], array![0.0, 1.0], array![[0.5]]), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "d")
+    );
+    assert_eq!(
+        Emission::new(array![[1.0, 0.0]], array![0.0], array![[0.0]]),
+        Err(GaussError::NotPositiveDefinite {
+            param: "r".into(),
+            pivot: 0
+        })
+    );
+    // dimension mismatch between parts names the part and the step
+    let init = Gaussian::new(array![0.0, 0.0], Array2::eye(2)).unwrap();
+    let em = Emission::new(array![[1.0, 0.0, 0.0]], array![0.0], array![[0.5]]).unwrap();
+    assert!(
+        matches!(Lgssm::time_invariant(init.clone(), Array2::eye(2), Array1::zeros(2), Array2::eye(2), em), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "emission.c")
+    );
+    let d2 = Dynamics::new(Array2::eye(2), Array1::zeros(2), Array2::eye(2)).unwrap();
+    let d3 = Dynamics::new(Array2::eye(3), Array1::zeros(3), Array2::eye(3)).unwrap();
+    let em = Emission::new(array![[1.0, 0.0]], array![0.0], array![[0.5]]).unwrap();
+    assert!(
+        matches!(Lgssm::per_step(init, vec![d2.clone(), d2, d3], vec![em; 4]), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "dynamics[2].a")
+    );
+}
+
+#[test]
+fn filter_bad_input() {
+    let m = model();
+    assert!(
+        matches!(m.filter(Array2::zeros((3, 2)).view()), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "y")
+    );
+    assert!(matches!(
+        m.filter(Array2::zeros((0, 1)).view()),
+        Err(GaussError::InvalidLength { .. })
+    ));
+    assert!(
+        matches!(m.smooth(array![[0.0], [f64::INFINITY]].view()), Err(GaussError::NonFinite { ref param, ref index }) if param == "y" && index == &vec![1, 0])
+    );
+    let mut sf = StreamingFilter::new(&m);
+    assert!(matches!(
+        sf.push(array![0.0, 1.0].view()),
+        Err(GaussError::ShapeMismatch { .. })
+    ));
+    assert_eq!(sf.steps(), 0);
+    // time-varying model: sequence too long
+    let init = Gaussian::new(array![0.0], Array2::eye(1)).unwrap();
+    let d = Dynamics::new(Array2::eye(1), Array1::zeros(1), Array2::eye(1)).unwrap();
+    let em = Emission::new(array![[1.0]], array![0.0], array![[0.5]]).unwrap();
+    let tv = Lgssm::per_step(init, vec![d], vec![em.clone(), em]).unwrap();
+    assert!(matches!(
+        tv.filter(Array2::zeros((3, 1)).view()),
+        Err(GaussError::InvalidLength { found: 3, .. })
+    ));
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+    assert!(matches!(
+        tv.sample(3, &mut rng),
+        Err(GaussError::InvalidLength { found: 3, .. })
+    ));
+    assert!(matches!(
+        tv.sample(0, &mut rng),
+        Err(GaussError::InvalidLength { found: 0, .. })
+    ));
+    assert_eq!(tv.sample(2, &mut rng).unwrap().0.dim(), (2, 1));
+    let mut sf = StreamingFilter::new(&tv);
+    sf.push(array![0.0].view()).unwrap();
+    sf.push(array![0.0].view()).unwrap();
+    assert!(matches!(
+        sf.push(array![0.0].view()),
+        Err(GaussError::InvalidLength { .. })
+    ));
+}
+
+#[test]
+fn kernel_bad_input() {
+    let mut ws = KalmanWorkspace::new(2, 1);
+    let (m, p) = (Array1::<f64>::zeros(2), Array2::<f64>::eye(2));
+    let (mut mo, mut po) = (Array1::<f64>::zeros(2), Array2::<f64>::zeros((2, 2)));
+    assert!(matches!(
+        predict_into(m.view(), p.view(), Array2::eye(3).view(), Array1::zeros(2).view(), p.view(), mo.view_mut(), po.view_mut(), &mut ws),
+        Err(GaussError::ShapeMismatch { ref param, .. }) if param == "a"
+    ));
+    assert!(matches!(
+        update_into(m.view(), p.view(), array![1.0].view(), Array2::zeros((1, 3)).view(), array![0.0].view(), array![[1.0]].view(), mo.view_mut(), po.view_mut(), &mut ws),
+        Err(GaussError::ShapeMismatch { ref param, .. }) if param == "c"
+    ));
+    // innovation covariance not PD: zero prior and zero noise
+    assert_eq!(
+        update_into(
+            m.view(),
+            Array2::zeros((2, 2)).view(),
+            array![1.0].view(),
+            array![[1.0, 0.0]].view(),
+            array![0.0].view(),
+            array![[0.0]].view(),
+            mo.view_mut(),
+            po.view_mut(),
+            &mut ws
+        ),
+        Err(GaussError::InnovationNotPositiveDefinite {
+            step: None,
+            pivot: 0
+        })
+    );
+    // a bigger problem than the workspace was made for still works (the workspace grows)
+    let mut ws = KalmanWorkspace::new(1, 1);
+    let (mut m3, mut p3) = (Array1::<f64>::zeros(3), Array2::<f64>::zeros((3, 3)));
+    let ll = update_into(
+        Array1::zeros(3).view(),
+        Array2::eye(3).view(),
+        array![1.0, 2.0].view(),
+        Array2::ones((2, 3)).view(),
+        Array1::zeros(2).view(),
+        Array2::eye(2).view(),
+        m3.view_mut(),
+        p3.view_mut(),
+        &mut ws,
+    )
+    .unwrap();
+    assert!(ll.is_finite());
+}
