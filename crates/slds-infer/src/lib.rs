@@ -43,6 +43,7 @@ mod gpb2;
 mod kern;
 mod lds;
 pub mod model;
+pub mod online;
 pub mod testing;
 mod variational;
 mod viterbi;
