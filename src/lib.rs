@@ -7,3 +7,5 @@ pub use slds_gauss as gauss;
 pub use slds_infer as infer;
 pub use slds_learn as learn;
 pub use slds_markov as markov;
+
+pub mod io;
