@@ -105,14 +105,50 @@ impl Factor {
         total
     }
 
-    /// Log-densities of a block of `n ≤ BLOCK` frames `y` (row-major `n × d`),
-    /// written to `out[t * stride]`. `scratch` must hold `d * BLOCK + BLOCK` values.
+    /// Log-densities of a block of `n ≤ BLOCK` frames given *transposed*:
+    /// `yt[i * BLOCK + t] = y_t[i]`; written to `out[t * stride]`. `scratch` must
+    /// hold `d * BLOCK + BLOCK` values.
     ///
     /// The triangular solve `L w = y − μ` runs column by column over all frames
     /// of the block at once, so the inner loops are contiguous and vectorise.
+    /// On x86-64 with AVX2 a copy compiled for AVX2 is used (same operations in
+    /// the same order, no FMA contraction, so the results are bit-identical).
     pub fn log_density_block(
         &self,
-        y: &[f64],
+        yt: &[f64],
+        n: usize,
+        out: &mut [f64],
+        stride: usize,
+        scratch: &mut [f64],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the required CPU feature was detected at run time.
+                unsafe { self.block_avx2(yt, n, out, stride, scratch) };
+                return;
+            }
+        }
+        self.block_impl(yt, n, out, stride, scratch);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn block_avx2(
+        &self,
+        yt: &[f64],
+        n: usize,
+        out: &mut [f64],
+        stride: usize,
+        scratch: &mut [f64],
+    ) {
+        self.block_impl(yt, n, out, stride, scratch);
+    }
+
+    #[inline(always)]
+    fn block_impl(
+        &self,
+        yt: &[f64],
         n: usize,
         out: &mut [f64],
         stride: usize,
@@ -122,17 +158,13 @@ impl Factor {
         let (w, quad) = scratch.split_at_mut(d * BLOCK);
         let quad = &mut quad[..n];
         quad.fill(0.0);
-        // w[i * BLOCK + t] = y[t, i] − μ_i
-        for i in 0..d {
-            let mu = self.mean[i];
-            let wi = &mut w[i * BLOCK..i * BLOCK + n];
-            for (t, v) in wi.iter_mut().enumerate() {
-                *v = y[t * d + i] - mu;
-            }
-        }
         for i in 0..d {
             let (done, rest) = w.split_at_mut(i * BLOCK);
             let wi = &mut rest[..n];
+            let mu = self.mean[i];
+            for (v, &y) in wi.iter_mut().zip(&yt[i * BLOCK..i * BLOCK + n]) {
+                *v = y - mu;
+            }
             if self.full {
                 for j in 0..i {
                     let lij = self.chol[i * d + j];
@@ -158,8 +190,13 @@ impl Factor {
     /// Log-density of a single frame (reference path; allocation-free).
     #[cfg(test)]
     pub fn log_density(&self, y: &[f64], scratch: &mut [f64]) -> f64 {
+        let d = y.len();
+        let mut yt = vec![0.0; d * BLOCK];
+        for (i, &v) in y.iter().enumerate() {
+            yt[i * BLOCK] = v;
+        }
         let mut out = [0.0];
-        self.log_density_block(y, 1, &mut out, 1, scratch);
+        self.log_density_block(&yt, 1, &mut out, 1, scratch);
         out[0]
     }
 }

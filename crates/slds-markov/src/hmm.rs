@@ -265,7 +265,7 @@ impl GaussianHmm {
 
     /// As [`log_likelihoods`](Self::log_likelihoods), into a caller-provided
     /// buffer (resized if its shape is not `T × K`). Blocked over 64 frames; the
-    /// only allocation is one `(D + 1) · 64` scratch per call.
+    /// only allocations are two `(D + 1) · 64` scratch buffers per call.
     pub fn log_likelihoods_into(
         &self,
         y: ArrayView2<f64>,
@@ -281,12 +281,19 @@ impl GaussianHmm {
         let ys = y.as_slice().expect("standard layout");
         let os = out.as_slice_mut().expect("standard layout");
         let mut scratch = vec![0.0; d * BLOCK + BLOCK];
+        let mut yt = vec![0.0; d * BLOCK];
         let mut start = 0;
         while start < t_len {
             let n = BLOCK.min(t_len - start);
-            let yb = &ys[start * d..(start + n) * d];
+            // Transpose the block once; every state then reads it contiguously.
+            for t in 0..n {
+                let row = &ys[(start + t) * d..(start + t + 1) * d];
+                for (i, &v) in row.iter().enumerate() {
+                    yt[i * BLOCK + t] = v;
+                }
+            }
             for (s, f) in self.factors.iter().enumerate() {
-                f.log_density_block(yb, n, &mut os[start * k + s..], k, &mut scratch);
+                f.log_density_block(&yt, n, &mut os[start * k + s..], k, &mut scratch);
             }
             start += n;
         }

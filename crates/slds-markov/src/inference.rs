@@ -93,14 +93,17 @@ fn check_log_lik<'a>(
             found: vec![t, cols],
         });
     }
-    for ((r, c), &v) in log_lik.indexed_iter() {
-        if v.is_nan() || v == f64::INFINITY {
-            return Err(MarkovError::NonFinite {
-                param: "log_lik",
-                row: Some(r),
-                col: c,
-                value: v,
-            });
+    let bad = |v: f64| v.is_nan() || v == f64::INFINITY;
+    if log_lik.iter().any(|&v| bad(v)) {
+        for ((r, c), &v) in log_lik.indexed_iter() {
+            if bad(v) {
+                return Err(MarkovError::NonFinite {
+                    param: "log_lik",
+                    row: Some(r),
+                    col: c,
+                    value: v,
+                });
+            }
         }
     }
     if log_lik.is_standard_layout() {
@@ -118,7 +121,7 @@ const TINY: f64 = 1e-280;
 const TINY_Z: f64 = 1e-20;
 
 /// `pred = alpha · Z` (row vector times row-stochastic matrix).
-#[inline]
+#[inline(always)]
 fn predict(alpha: &[f64], z: &[f64], pred: &mut [f64]) {
     let s = alpha.len();
     pred.fill(0.0);
@@ -143,7 +146,7 @@ enum Step {
 }
 
 /// One scaled forward step: `out ∝ pred ⊙ exp(ll)`, normalised.
-#[inline]
+#[inline(always)]
 fn update(pred: &[f64], ll: &[f64], out: &mut [f64], check_loss: bool) -> Step {
     let mut m = f64::NEG_INFINITY;
     for (&p, &l) in pred.iter().zip(ll) {
@@ -196,17 +199,23 @@ fn log_sum_exp(v: impl Iterator<Item = f64> + Clone) -> f64 {
 /// Scratch buffers of the forward pass.
 #[derive(Clone, Debug, Default)]
 struct Scratch {
+    /// `T × S` predicted distributions `p_t` (fast path).
+    preds: Vec<f64>,
     pred: Vec<f64>,
     ratio: Vec<f64>,
-    /// `ln Zᵀ`, row-major, for the log-space path.
-    log_zt: Vec<f64>,
+    /// `Zᵀ` (fast path) or `ln Zᵀ` (log path), row-major.
+    zt: Vec<f64>,
+    /// `Σ_t α_t ⊗ r_{t+1}` (fast path).
+    outer: Vec<f64>,
 }
 
 impl Scratch {
-    fn prepare(&mut self, s: usize) {
+    fn prepare(&mut self, s: usize, t_len: usize) {
+        self.preds.resize(s * t_len, 0.0);
         self.pred.resize(s, 0.0);
         self.ratio.resize(s, 0.0);
-        self.log_zt.resize(s * s, 0.0);
+        self.zt.resize(s * s, 0.0);
+        self.outer.resize(s * s, 0.0);
     }
 }
 
@@ -223,7 +232,7 @@ fn forward_pass(
     let t_len = ll.len() / s;
     let z = chain.transition().as_slice().expect("standard layout");
     let pi0 = chain.pi0().as_slice().expect("contiguous");
-    let pred = &mut scratch.pred;
+    let preds = &mut scratch.preds;
     let tiny_z = z.iter().any(|&v| v > 0.0 && v < TINY_Z);
     // With every Z entry ≥ TINY_Z, a filtered probability flushed below TINY
     // changes the next prediction by a relative S·TINY/TINY_Z at most, so losses
@@ -233,11 +242,11 @@ fn forward_pass(
         let mut total = 0.0;
         let mut underflow = false;
         for t in 0..t_len {
+            let pred = &mut preds[t * s..(t + 1) * s];
             if t == 0 {
                 pred.copy_from_slice(pi0);
             } else {
-                let (prev, _) = alpha.split_at(t * s);
-                predict(&prev[(t - 1) * s..], z, pred);
+                predict(&alpha[(t - 1) * s..t * s], z, pred);
             }
             let out = &mut alpha[t * s..(t + 1) * s];
             match update(pred, &ll[t * s..(t + 1) * s], out, check_loss) {
@@ -259,7 +268,7 @@ fn forward_pass(
         }
     }
     // Log-space path.
-    let lzt = &mut scratch.log_zt;
+    let lzt = &mut scratch.zt;
     let log_z = chain.log_transition();
     for j in 0..s {
         for i in 0..s {
@@ -305,7 +314,7 @@ pub fn forward_filter(
     let mut filtered = Array2::zeros((t, s));
     let mut log_norms = Array1::zeros(t);
     let mut scratch = Scratch::default();
-    scratch.prepare(s);
+    scratch.prepare(s, t);
     let (log_likelihood, is_log) = forward_pass(
         chain,
         ll.as_slice().expect("standard layout"),
@@ -365,7 +374,7 @@ impl ForwardBackward {
             post.pairwise = None;
         }
         self.log_norms.resize(t_len, 0.0);
-        self.scratch.prepare(s);
+        self.scratch.prepare(s, t_len);
 
         let marg = post.marginals.as_slice_mut().expect("owned");
         let (log_likelihood, is_log) = forward_pass(
@@ -506,7 +515,7 @@ pub fn ffbs(
     let mut alpha = vec![0.0; t_len * s];
     let mut log_norms = vec![0.0; t_len];
     let mut scratch = Scratch::default();
-    scratch.prepare(s);
+    scratch.prepare(s, t_len);
     let (_, is_log) = forward_pass(
         chain,
         ll.as_slice().expect("standard layout"),
@@ -544,7 +553,12 @@ pub fn ffbs(
 }
 
 /// Linear-space α–γ backward pass, in place over `marg` (filtered → smoothed).
-fn backward_linear(
+///
+/// Per step: `r = γ_{t+1} / p_{t+1}`, `γ_t = α_t ⊙ (Z r)`, and
+/// `Σ_t ξ_t = Z ⊙ Σ_t α_t ⊗ r_{t+1}`; every loop is reduction-free so it
+/// vectorises.
+#[inline(always)]
+fn backward_linear_impl(
     chain: &MarkovChain,
     marg: &mut [f64],
     et: &mut [f64],
@@ -554,53 +568,89 @@ fn backward_linear(
     let s = chain.num_states();
     let t_len = marg.len() / s;
     let z = chain.transition().as_slice().expect("standard layout");
-    let pred = &mut scratch.pred;
-    let ratio = &mut scratch.ratio;
+    let Scratch {
+        preds,
+        pred: v,
+        ratio,
+        zt,
+        outer,
+    } = scratch;
+    for j in 0..s {
+        for i in 0..s {
+            zt[i * s + j] = z[j * s + i];
+        }
+    }
+    outer.fill(0.0);
     for t in (0..t_len.saturating_sub(1)).rev() {
         let (head, tail) = marg.split_at_mut((t + 1) * s);
         let alpha = &mut head[t * s..];
         let gamma_next = &tail[..s];
-        predict(alpha, z, pred);
+        let pred = &preds[(t + 1) * s..(t + 2) * s];
         // p_i ≥ TINY whenever p_i > 0 (checked in the forward pass, or implied
         // by Z ≥ TINY_Z), so the ratio is finite.
-        for ((r, &g), &p) in ratio.iter_mut().zip(gamma_next).zip(pred.iter()) {
+        for ((r, &g), &p) in ratio.iter_mut().zip(gamma_next).zip(pred) {
             *r = if p > 0.0 { g / p } else { 0.0 };
         }
-        let mut pw_t = pw
-            .as_deref_mut()
-            .map(|p| &mut p[t * s * s..(t + 1) * s * s]);
-        for j in 0..s {
-            let a = alpha[j];
-            let zrow = &z[j * s..(j + 1) * s];
-            let erow = &mut et[j * s..(j + 1) * s];
-            if a == 0.0 {
-                if let Some(p) = pw_t.as_deref_mut() {
-                    p[j * s..(j + 1) * s].fill(0.0);
-                }
-                continue;
-            }
-            let mut acc = 0.0;
-            match pw_t.as_deref_mut() {
-                Some(p) => {
-                    let prow = &mut p[j * s..(j + 1) * s];
-                    for i in 0..s {
-                        let x = a * (zrow[i] * ratio[i]);
-                        acc += x;
-                        erow[i] += x;
-                        prow[i] = x;
-                    }
-                }
-                None => {
-                    for i in 0..s {
-                        let x = a * (zrow[i] * ratio[i]);
-                        acc += x;
-                        erow[i] += x;
-                    }
+        v.fill(0.0);
+        for (i, &ri) in ratio.iter().enumerate() {
+            if ri != 0.0 {
+                for (vj, &zji) in v.iter_mut().zip(&zt[i * s..(i + 1) * s]) {
+                    *vj += zji * ri;
                 }
             }
-            alpha[j] = acc;
+        }
+        for (j, &a) in alpha.iter().enumerate() {
+            if a != 0.0 {
+                for (o, &ri) in outer[j * s..(j + 1) * s].iter_mut().zip(ratio.iter()) {
+                    *o += a * ri;
+                }
+            }
+        }
+        if let Some(p) = pw.as_deref_mut() {
+            let pt = &mut p[t * s * s..(t + 1) * s * s];
+            for j in 0..s {
+                for i in 0..s {
+                    pt[j * s + i] = alpha[j] * z[j * s + i] * ratio[i];
+                }
+            }
+        }
+        for (a, &vj) in alpha.iter_mut().zip(v.iter()) {
+            *a *= vj;
         }
     }
+    for ((e, &zz), &o) in et.iter_mut().zip(z).zip(outer.iter()) {
+        *e = zz * o;
+    }
+}
+
+/// Dispatch of [`backward_linear_impl`]: an AVX2 build on x86-64 CPUs that
+/// have it (same operations in the same order, so bit-identical results).
+fn backward_linear(
+    chain: &MarkovChain,
+    marg: &mut [f64],
+    et: &mut [f64],
+    pw: Option<&mut [f64]>,
+    scratch: &mut Scratch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(
+            chain: &MarkovChain,
+            marg: &mut [f64],
+            et: &mut [f64],
+            pw: Option<&mut [f64]>,
+            scratch: &mut Scratch,
+        ) {
+            backward_linear_impl(chain, marg, et, pw, scratch)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the required CPU feature was detected at run time.
+            unsafe { avx2(chain, marg, et, pw, scratch) };
+            return;
+        }
+    }
+    backward_linear_impl(chain, marg, et, pw, scratch)
 }
 
 /// Log-space backward pass, in place over `marg` (`ln α` → smoothed marginals).
@@ -617,7 +667,7 @@ fn backward_log(
         .log_transition()
         .as_slice()
         .expect("standard layout (built by mapv on a standard array)");
-    let lzt = &scratch.log_zt;
+    let lzt = &scratch.zt;
     let lr = &mut scratch.ratio;
     let lxi = &mut scratch.pred;
     for t in (0..t_len.saturating_sub(1)).rev() {
