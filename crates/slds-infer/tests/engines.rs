@@ -80,7 +80,12 @@ fn one_regime_every_engine_is_the_kalman_smoother() {
         let n = model.state_dim();
         let sm_mean = sm.means.slice(s![.., ..n]).to_owned();
         let sm_cov = sm.covs.slice(s![.., ..n, ..n]).to_owned();
-        for kind in [EngineKind::Exact, EngineKind::Viterbi, EngineKind::Gpb2] {
+        for kind in [
+            EngineKind::Exact,
+            EngineKind::Viterbi,
+            EngineKind::Gpb2,
+            EngineKind::Variational,
+        ] {
             let post = run(kind, &model, &y);
             assert!(
                 (post.objective - sm.log_likelihood).abs()
@@ -98,7 +103,11 @@ fn one_regime_every_engine_is_the_kalman_smoother() {
         assert!(!g1.smoothed && g1.stats.is_none());
         // EM statistics agree between the engines that produce them
         let ex = run(EngineKind::Exact, &model, &y).stats.unwrap();
-        for kind in [EngineKind::Viterbi, EngineKind::Gpb2] {
+        for kind in [
+            EngineKind::Viterbi,
+            EngineKind::Gpb2,
+            EngineKind::Variational,
+        ] {
             let st = run(kind, &model, &y).stats.unwrap();
             assert!(rel_err(&st.s_x_xbar, &ex.s_x_xbar) < 1e-7, "{kind}");
             assert!(rel_err(&st.s_xbar_xbar, &ex.s_xbar_xbar) < 1e-7, "{kind}");

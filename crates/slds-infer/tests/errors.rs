@@ -1,0 +1,150 @@
+//! Bad input comes back as typed errors, never a panic.
+use ndarray::{Array1, Array2};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use slds_infer::online::{OnlineGpb2, OnlineViterbi};
+use slds_infer::testing::random_model;
+use slds_infer::{AnyEngine, Engine, EngineKind, ExactConfig, InferError, SldsModel};
+use slds_markov::MarkovChain;
+
+fn model() -> SldsModel {
+    random_model(&mut ChaCha8Rng::seed_from_u64(5), 2, 2, 3, 1, 1.0)
+}
+
+const ALL: [EngineKind; 5] = [
+    EngineKind::Exact,
+    EngineKind::Viterbi,
+    EngineKind::Gpb1,
+    EngineKind::Gpb2,
+    EngineKind::Variational,
+];
+
+#[test]
+fn wrong_y_dimension_empty_and_infinite() {
+    let m = model();
+    for kind in ALL {
+        let e = AnyEngine::default_for(kind);
+        let err = e.infer(&m, Array2::zeros((4, 2)).view()).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                InferError::ObservationDim {
+                    expected: 3,
+                    found: 2
+                }
+            ),
+            "{kind}: {err}"
+        );
+        let err = e.infer(&m, Array2::zeros((0, 3)).view()).unwrap_err();
+        assert!(matches!(err, InferError::EmptySequence), "{kind}: {err}");
+        let mut y = Array2::zeros((4, 3));
+        y[[2, 1]] = f64::INFINITY;
+        let err = e.infer(&m, y.view()).unwrap_err();
+        assert!(
+            matches!(err, InferError::NonFiniteObservation { t: 2, component: 1 }),
+            "{kind}: {err}"
+        );
+        // all-missing data is fine
+        let y = Array2::from_elem((3, 3), f64::NAN);
+        let post = e.infer(&m, y.view()).unwrap();
+        assert!(post.objective.is_finite());
+    }
+    let mut on = OnlineGpb2::new(&m).unwrap();
+    assert!(matches!(
+        on.push(Array1::zeros(2).view()),
+        Err(InferError::ObservationDim { .. })
+    ));
+    let mut ov = OnlineViterbi::new(&m).unwrap();
+    assert!(matches!(
+        ov.commit(&[None]),
+        Err(InferError::ShapeMismatch { .. })
+    ));
+}
+
+#[test]
+fn non_stochastic_chain() {
+    let err =
+        MarkovChain::new(Array1::from(vec![0.5, 0.5]), Array2::from_elem((2, 2), 0.6)).unwrap_err();
+    let e: InferError = err.into();
+    assert!(e.to_string().contains("row"), "{e}");
+}
+
+#[test]
+fn non_spd_q_and_shapes_name_the_regime() {
+    let mut m = model();
+    m.dynamics[1].q[[0, 0]] = -1.0;
+    match m.validate().unwrap_err() {
+        InferError::NotPositiveDefinite { param, pivot } => {
+            assert_eq!(param, "dynamics[1].q");
+            assert_eq!(pivot, 0);
+        }
+        e => panic!("{e}"),
+    }
+    let mut m = model();
+    m.dynamics[0].q[[0, 1]] += 1.0;
+    assert!(matches!(m.validate(), Err(InferError::NotSymmetric { .. })));
+    let mut m = model();
+    m.dynamics[1].a = Array2::zeros((2, 3));
+    match m.validate().unwrap_err() {
+        InferError::ShapeMismatch { param, .. } => assert_eq!(param, "dynamics[1].a"),
+        e => panic!("{e}"),
+    }
+    let mut m = model();
+    m.initial[0].mean[1] = f64::NAN;
+    assert!(matches!(m.validate(), Err(InferError::NonFinite { .. })));
+    let mut m = model();
+    m.dynamics.pop();
+    assert!(matches!(
+        m.validate(),
+        Err(InferError::RegimeCount {
+            param: "dynamics",
+            ..
+        })
+    ));
+    let mut m = model();
+    m.order = 0;
+    assert!(matches!(
+        m.validate(),
+        Err(InferError::InvalidParameter { param: "order", .. })
+    ));
+    // engines re-validate a mutated model
+    let mut m = model();
+    m.dynamics[0].q[[1, 1]] = -3.0;
+    let y = Array2::zeros((3, 3));
+    for kind in ALL {
+        assert!(AnyEngine::default_for(kind).infer(&m, y.view()).is_err());
+    }
+}
+
+#[test]
+fn exact_refuses_above_its_limit() {
+    let m = model();
+    let y = Array2::zeros((21, 3));
+    match ExactConfig::default().infer(&m, y.view()).unwrap_err() {
+        InferError::TooLarge { s, t, paths, limit } => {
+            assert_eq!((s, t, paths, limit), (2, 21, 1 << 21, 1_000_000));
+        }
+        e => panic!("{e}"),
+    }
+    let y = Array2::zeros((5000, 3));
+    assert!(matches!(
+        ExactConfig::default().infer(&m, y.view()),
+        Err(InferError::TooLarge { .. })
+    ));
+}
+
+#[test]
+fn compose_rejects_mismatched_models() {
+    let a = model();
+    let b = random_model(&mut ChaCha8Rng::seed_from_u64(6), 2, 3, 3, 1, 1.0);
+    assert!(matches!(
+        slds_infer::compose(&[&a, &b], 0.1),
+        Err(InferError::IncompatibleModels {
+            index: 1,
+            what: "state_dim",
+            ..
+        })
+    ));
+    assert!(slds_infer::compose(&[&a, &a], 2.0).is_err());
+    assert!(slds_infer::compose(&[], 0.1).is_err());
+}
