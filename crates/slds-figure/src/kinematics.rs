@@ -77,6 +77,10 @@ fn application_order(order: [usize; 3], angles: V3) -> M3 {
 
 impl AsfChain {
     fn new(asf: &Asf, amc: Option<&Amc>, notes: &mut Vec<String>) -> Result<Self> {
+        asf.validate()?;
+        if let Some(amc) = amc {
+            amc.validate()?;
+        }
         let scale = asf.units.metres_per_unit();
         let ang = |v: V3| {
             [
@@ -315,6 +319,7 @@ pub fn bvh_joint_positions_into(
     pos: &mut [V3],
     rots: &mut [M3],
 ) -> Result<()> {
+    bvh.validate()?;
     let nj = bvh.joints.len();
     if pos.len() != nj || rots.len() != nj {
         return Err(FigureError::input(
@@ -382,6 +387,7 @@ pub fn bvh_key_track(bvh: &Bvh, metres_per_unit: f64) -> Result<KeyTrack> {
             format!("{metres_per_unit} is not positive"),
         ));
     }
+    bvh.validate()?;
     let need = |names: &[&str], role: &str| {
         find(names, |n| bvh.joint(n)).ok_or_else(|| missing(&bvh.file, role, names))
     };

@@ -130,41 +130,63 @@ impl Resampler {
         let half = self.cfg.zero_crossings as f64 / (2.0 * fc);
         let last = (n - 1) as isize;
         let mut acc = vec![0.0; c];
+        // Kernel weights depend only on the fractional part of the output time;
+        // for rational rate ratios there are few distinct ones: cache them.
+        let mut cache: Vec<(f64, isize, Vec<f64>)> = Vec::new();
+        let mut scratch: Vec<f64> = Vec::new();
         for k in 0..n_out {
             let t = k as f64 * step;
-            let lo = (t - half).ceil() as isize;
-            let hi = (t + half).floor() as isize;
-            acc.iter_mut().for_each(|a| *a = 0.0);
-            let mut wsum = 0.0;
-            for i in lo..=hi {
-                let tau = i as f64 - t;
-                let w = 2.0 * fc * sinc(2.0 * fc * tau) * blackman(tau / half);
-                wsum += w;
-                // Odd reflection about the end samples, clamped for short signals.
-                let (idx, anchor) = if i < 0 {
-                    ((-i).min(last), Some(0))
-                } else if i > last {
-                    ((2 * last - i).max(0), Some(last))
-                } else {
-                    (i, None)
-                };
-                let row = data.row(idx as usize);
-                match anchor {
-                    None => {
-                        for (a, x) in acc.iter_mut().zip(row.iter()) {
-                            *a += w * x;
-                        }
+            let base = t.floor();
+            let frac = t - base;
+            let hit = cache.iter().position(|(f, _, _)| (f - frac).abs() < 1e-12);
+            let (lo_rel, weights): (isize, &[f64]) = match hit {
+                Some(i) => (cache[i].1, &cache[i].2),
+                None => {
+                    let lo_rel = (frac - half).ceil() as isize;
+                    let hi_rel = (frac + half).floor() as isize;
+                    scratch.clear();
+                    let mut wsum = 0.0;
+                    for i in lo_rel..=hi_rel {
+                        let tau = i as f64 - frac;
+                        let w = 2.0 * fc * sinc(2.0 * fc * tau) * blackman(tau / half);
+                        wsum += w;
+                        scratch.push(w);
                     }
-                    Some(e) => {
-                        let er = data.row(e as usize);
-                        for ((a, x), xe) in acc.iter_mut().zip(row.iter()).zip(er.iter()) {
-                            *a += w * (2.0 * xe - x);
-                        }
+                    scratch.iter_mut().for_each(|w| *w /= wsum);
+                    if cache.len() < 256 {
+                        cache.push((frac, lo_rel, scratch.clone()));
+                        let i = cache.len() - 1;
+                        (cache[i].1, &cache[i].2)
+                    } else {
+                        (lo_rel, &scratch)
+                    }
+                }
+            };
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            let lo = base as isize + lo_rel;
+            for (m, &w) in weights.iter().enumerate() {
+                let i = lo + m as isize;
+                if i >= 0 && i <= last {
+                    let row = data.row(i as usize);
+                    for (a, x) in acc.iter_mut().zip(row.iter()) {
+                        *a += w * x;
+                    }
+                } else {
+                    // Odd reflection about the end samples, clamped for short signals.
+                    let (idx, e) = if i < 0 {
+                        ((-i).min(last), 0)
+                    } else {
+                        ((2 * last - i).max(0), last)
+                    };
+                    let row = data.row(idx as usize);
+                    let er = data.row(e as usize);
+                    for ((a, x), xe) in acc.iter_mut().zip(row.iter()).zip(er.iter()) {
+                        *a += w * (2.0 * xe - x);
                     }
                 }
             }
             for (o, a) in out.row_mut(k).iter_mut().zip(acc.iter()) {
-                *o = a / wsum;
+                *o = *a;
             }
         }
         Ok(out)

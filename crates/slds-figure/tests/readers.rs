@@ -213,3 +213,25 @@ fn malformed_input_names_file_line_and_expectation() {
         Err(FigureError::Io { .. })
     ));
 }
+
+#[test]
+fn hand_built_inconsistent_values_are_errors_not_panics() {
+    let bvh = "HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n}\nMOTION\nFrames: 2\nFrame Time: 0.1\n1 2 3\n4 5 6\n";
+    let mut b = parse_bvh(bvh.as_bytes(), "b.bvh", &BvhOptions::default()).unwrap();
+    assert!(b.validate().is_ok());
+    b.joints[0].channel_offset = 2;
+    assert!(matches!(
+        bvh_key_track(&b, 1.0),
+        Err(FigureError::InvalidInput { .. })
+    ));
+    let mut a = parse_asf(SMALL_ASF.as_bytes(), "x.asf").unwrap();
+    let m = parse_amc(b"1\nroot 0 0 0 0 0 0\na 1\n", "m.amc").unwrap();
+    assert!(a.validate().is_ok() && m.validate().is_ok());
+    let mut m2 = m.clone();
+    m2.bones[1].1 = 4;
+    let e = asf_key_track(&a, &m2, 120.0).unwrap_err();
+    assert!(e.to_string().contains("table"), "{e}");
+    a.topo_order.push(7);
+    let e = asf_key_track(&a, &m, 120.0).unwrap_err();
+    assert!(e.to_string().contains("topo_order"), "{e}");
+}

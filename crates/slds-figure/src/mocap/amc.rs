@@ -32,6 +32,25 @@ impl Amc {
         self.data.nrows()
     }
 
+    /// Checks internal consistency (useful for hand-built values; parsed files
+    /// always pass): bone value counts add up to the table width, one frame
+    /// number per row.
+    pub fn validate(&self) -> Result<()> {
+        let width: usize = self.bones.iter().map(|(_, n)| n).sum();
+        if width != self.data.ncols() || self.frame_numbers.len() != self.data.nrows() {
+            return Err(FigureError::input(
+                format!("{} table", self.file),
+                format!(
+                    "{}×{} values for {} frame numbers and {width} bone values",
+                    self.data.nrows(),
+                    self.data.ncols(),
+                    self.frame_numbers.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Column offset and value count of `bone` (case-insensitive).
     pub fn bone_columns(&self, bone: &str) -> Option<(usize, usize)> {
         let mut off = 0;

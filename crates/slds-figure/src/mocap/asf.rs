@@ -86,6 +86,40 @@ impl Asf {
             .position(|b| b.name.eq_ignore_ascii_case(name))
     }
 
+    /// Checks internal consistency (useful for hand-built values; parsed files
+    /// always pass): indices in range, parents before children in
+    /// `topo_order`, a positive length unit.
+    pub fn validate(&self) -> Result<()> {
+        let n = self.bones.len();
+        let mut pos = vec![usize::MAX; n];
+        for (i, &b) in self.topo_order.iter().enumerate() {
+            if b >= n || pos[b] != usize::MAX {
+                return Err(FigureError::input(
+                    format!("{} topo_order[{i}]", self.file),
+                    format!("{b} is out of range or repeated ({n} bones)"),
+                ));
+            }
+            pos[b] = i;
+        }
+        for &b in &self.topo_order {
+            if let Some(p) = self.bones[b].parent {
+                if p >= n || pos[p] == usize::MAX || pos[p] >= pos[b] {
+                    return Err(FigureError::input(
+                        format!("{} bone '{}'", self.file, self.bones[b].name),
+                        "its parent must come earlier in topo_order",
+                    ));
+                }
+            }
+        }
+        if !(self.units.length.is_finite() && self.units.length > 0.0) {
+            return Err(FigureError::input(
+                format!("{} units.length", self.file),
+                format!("{} is not positive", self.units.length),
+            ));
+        }
+        Ok(())
+    }
+
     /// Converts an angle in file units to radians.
     pub fn to_radians(&self, a: f64) -> f64 {
         if self.units.degrees {

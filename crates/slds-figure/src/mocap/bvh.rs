@@ -77,6 +77,36 @@ impl Bvh {
         self.data.nrows()
     }
 
+    /// Checks internal consistency (useful for hand-built values; parsed files
+    /// always pass): at least one joint, parents precede children, channel
+    /// columns inside the motion table, a positive frame time.
+    pub fn validate(&self) -> Result<()> {
+        if self.joints.is_empty() {
+            return Err(FigureError::input(format!("{} joints", self.file), "empty"));
+        }
+        for (j, jt) in self.joints.iter().enumerate() {
+            if jt.parent.is_some_and(|p| p >= j) {
+                return Err(FigureError::input(
+                    format!("{} joint {j} ('{}')", self.file, jt.name),
+                    "its parent must precede it",
+                ));
+            }
+            if jt.channel_offset + jt.channels.len() > self.data.ncols() {
+                return Err(FigureError::input(
+                    format!("{} joint {j} ('{}')", self.file, jt.name),
+                    format!("channels beyond the {} table columns", self.data.ncols()),
+                ));
+            }
+        }
+        if !(self.frame_time.is_finite() && self.frame_time > 0.0) {
+            return Err(FigureError::input(
+                format!("{} frame_time", self.file),
+                format!("{} is not positive", self.frame_time),
+            ));
+        }
+        Ok(())
+    }
+
     /// Frames per second (`1 / frame_time`).
     pub fn fps(&self) -> f64 {
         1.0 / self.frame_time
