@@ -13,6 +13,7 @@
 ///
 /// Returns `Err(pivot)` with the 0-based index of the first pivot that is not
 /// strictly positive (or not finite).
+#[inline(always)]
 pub fn cholesky_slice(a: &[f64], n: usize, l: &mut [f64]) -> Result<(), usize> {
     debug_assert!(a.len() >= n * n && l.len() >= n * n);
     for j in 0..n {
@@ -84,7 +85,7 @@ pub fn psd_factor_slice(a: &[f64], n: usize, l: &mut [f64], tol: f64) -> Result<
 
 /// Solve `l x = b` in place for `b` of shape `n × ncols` (row-major), `l`
 /// lower triangular `n × n`.
-#[inline]
+#[inline(always)]
 pub fn solve_lower_slice(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
     for i in 0..n {
         let (done, rest) = b.split_at_mut(i * ncols);
@@ -105,7 +106,7 @@ pub fn solve_lower_slice(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
 
 /// Solve `lᵀ x = b` in place for `b` of shape `n × ncols` (row-major), `l`
 /// lower triangular `n × n`.
-#[inline]
+#[inline(always)]
 pub fn solve_lower_t_slice(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
     for i in (0..n).rev() {
         let (head, rest) = b.split_at_mut((i + 1) * ncols);
@@ -125,7 +126,7 @@ pub fn solve_lower_t_slice(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
 }
 
 /// `c = a b` with `a: r × k`, `b: k × cc`, `c: r × cc` (overwritten).
-#[inline]
+#[inline(always)]
 pub fn matmul_slice(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc: usize) {
     for i in 0..r {
         let ci = &mut c[i * cc..(i + 1) * cc];
@@ -143,7 +144,7 @@ pub fn matmul_slice(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc:
 }
 
 /// `c = aᵀ b` with `a: k × r`, `b: k × cc`, `c: r × cc` (overwritten).
-#[inline]
+#[inline(always)]
 pub fn matmul_tn_slice(a: &[f64], b: &[f64], c: &mut [f64], k: usize, r: usize, cc: usize) {
     for v in c[..r * cc].iter_mut() {
         *v = 0.0;
@@ -162,7 +163,7 @@ pub fn matmul_tn_slice(a: &[f64], b: &[f64], c: &mut [f64], k: usize, r: usize, 
 }
 
 /// `out = aᵀ` for `a: r × c`.
-#[inline]
+#[inline(always)]
 pub fn transpose_slice(a: &[f64], r: usize, c: usize, out: &mut [f64]) {
     for i in 0..r {
         for j in 0..c {
@@ -172,7 +173,7 @@ pub fn transpose_slice(a: &[f64], r: usize, c: usize, out: &mut [f64]) {
 }
 
 /// Replace the `n × n` matrix `a` by `(a + aᵀ) / 2`.
-#[inline]
+#[inline(always)]
 pub fn symmetrise_slice(a: &mut [f64], n: usize) {
     for i in 0..n {
         for j in 0..i {
@@ -184,7 +185,7 @@ pub fn symmetrise_slice(a: &mut [f64], n: usize) {
 }
 
 /// `y = a x` for `a: r × c`.
-#[inline]
+#[inline(always)]
 pub fn matvec_slice(a: &[f64], x: &[f64], y: &mut [f64], r: usize, c: usize) {
     for i in 0..r {
         let ai = &a[i * c..(i + 1) * c];

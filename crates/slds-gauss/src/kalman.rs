@@ -161,8 +161,8 @@ fn check2(param: &str, v: &ArrayView2<f64>, r: usize, c: usize) -> Result<(), Ga
 
 /// `mp = a m + b`, `pp = a p aᵀ + q` (symmetrised).
 #[allow(clippy::too_many_arguments)]
-#[inline]
-pub(crate) fn predict_raw(
+#[inline(always)]
+fn predict_impl<const K: usize>(
     m: &[f64],
     p: &[f64],
     a: &[f64],
@@ -173,7 +173,7 @@ pub(crate) fn predict_raw(
     pp: &mut [f64],
     sc: &mut Scratch,
 ) {
-    sc.ensure(n, 0);
+    let n = if K == 0 { n } else { K };
     dense::matvec_slice(a, m, mp, n, n);
     for i in 0..n {
         mp[i] += b[i];
@@ -190,8 +190,8 @@ pub(crate) fn predict_raw(
 
 /// Update with all `mo` rows of `y` observed.
 #[allow(clippy::too_many_arguments)]
-#[inline]
-fn update_core(
+#[inline(always)]
+fn update_impl<const K: usize>(
     mp: &[f64],
     pp: &[f64],
     y: &[f64],
@@ -316,8 +316,8 @@ pub(crate) fn update_raw(
 
 /// One RTS step; see [`rts_step_into`].
 #[allow(clippy::too_many_arguments)]
-#[inline]
-pub(crate) fn rts_raw(
+#[inline(always)]
+fn rts_impl<const K: usize>(
     mf: &[f64],
     pf: &[f64],
     a: &[f64],
@@ -331,7 +331,7 @@ pub(crate) fn rts_raw(
     cross: &mut [f64],
     sc: &mut Scratch,
 ) -> Result<(), GaussError> {
-    sc.ensure(n, 0);
+    let n = if K == 0 { n } else { K };
     let nn = n * n;
     let Scratch {
         lp, gt, dd, ee, dm, ..
@@ -377,6 +377,97 @@ pub(crate) fn rts_raw(
 }
 
 // ---------------------------------------------------------------------------
+// size dispatch: the state dimension N = 1..=16 is a compile-time constant in
+// the kernels (fully unrolled / vectorised inner loops); other sizes use the
+// generic loops. On x86-64 with AVX2 the same code is also compiled for AVX2
+// (no FMA contraction, so results are bit-identical to the SSE2 path).
+
+macro_rules! dispatch_n {
+    ($f:ident, $n:expr, ($($arg:expr),*)) => {
+        match $n {
+            1 => $f::<1>($($arg),*),
+            2 => $f::<2>($($arg),*),
+            3 => $f::<3>($($arg),*),
+            4 => $f::<4>($($arg),*),
+            5 => $f::<5>($($arg),*),
+            6 => $f::<6>($($arg),*),
+            7 => $f::<7>($($arg),*),
+            8 => $f::<8>($($arg),*),
+            9 => $f::<9>($($arg),*),
+            10 => $f::<10>($($arg),*),
+            11 => $f::<11>($($arg),*),
+            12 => $f::<12>($($arg),*),
+            13 => $f::<13>($($arg),*),
+            14 => $f::<14>($($arg),*),
+            15 => $f::<15>($($arg),*),
+            16 => $f::<16>($($arg),*),
+            _ => $f::<0>($($arg),*),
+        }
+    };
+}
+
+#[inline]
+fn use_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+macro_rules! multiversion {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident / $generic:ident / $avx:ident => $imp:ident ($($arg:ident : $ty:ty),*) -> $ret:ty ; n = $n:ident) => {
+        #[allow(clippy::too_many_arguments)]
+        fn $generic($($arg: $ty),*) -> $ret {
+            dispatch_n!($imp, $n, ($($arg),*))
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn $avx($($arg: $ty),*) -> $ret {
+            dispatch_n!($imp, $n, ($($arg),*))
+        }
+        $(#[$meta])*
+        #[allow(clippy::too_many_arguments)]
+        #[inline]
+        $vis fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                if use_avx2() {
+                    // SAFETY: the CPU supports AVX2 (checked at run time).
+                    return unsafe { $avx($($arg),*) };
+                }
+            }
+            $generic($($arg),*)
+        }
+    };
+}
+
+multiversion!(
+    /// Predict on row-major slices (see [`predict_into`]).
+    pub(crate) fn predict_raw / predict_generic / predict_avx2 => predict_impl(
+        m: &[f64], p: &[f64], a: &[f64], b: &[f64], q: &[f64], n: usize,
+        mp: &mut [f64], pp: &mut [f64], sc: &mut Scratch) -> (); n = n
+);
+
+multiversion!(
+    /// Fully observed update on row-major slices.
+    fn update_core / update_generic / update_avx2 => update_impl(
+        mp: &[f64], pp: &[f64], y: &[f64], c: &[f64], d: &[f64], r: &[f64], n: usize, mo: usize,
+        m_out: &mut [f64], p_out: &mut [f64], sc: &mut Scratch) -> Result<f64, GaussError>; n = n
+);
+
+multiversion!(
+    /// One RTS step on row-major slices (see [`rts_step_into`]).
+    pub(crate) fn rts_raw / rts_generic / rts_avx2 => rts_impl(
+        mf: &[f64], pf: &[f64], a: &[f64], mpn: &[f64], ppn: &[f64], msn: &[f64], psn: &[f64], n: usize,
+        ms: &mut [f64], ps: &mut [f64], cross: &mut [f64], sc: &mut Scratch) -> Result<(), GaussError>; n = n
+);
+
+// ---------------------------------------------------------------------------
 // public view kernels
 
 /// Predict: `m_pred = A m + b`, `P_pred = A P Aᵀ + Q` (symmetrised).
@@ -401,6 +492,7 @@ pub fn predict_into(
     check2("q", &q, n, n)?;
     check1("m_pred", &m_pred.view(), n)?;
     check2("p_pred", &p_pred.view(), n, n)?;
+    ws.sc.ensure(n, 0);
     let KalmanWorkspace { sc, stage } = ws;
     let [b0, b1, b2, b3, b4, b5, b6, ..] = &mut stage.b;
     let ms = as_slice_or_stage(m, b0);
@@ -494,6 +586,7 @@ pub fn rts_step_into(
     check1("m_smooth", &m_smooth.view(), n)?;
     check2("p_smooth", &p_smooth.view(), n, n)?;
     check2("cross", &cross.view(), n, n)?;
+    ws.sc.ensure(n, 0);
     let KalmanWorkspace { sc, stage } = ws;
     let [b0, b1, b2, b3, b4, b5, b6, b7, b8, b9] = &mut stage.b;
     let mf = as_slice_or_stage(m_filt, b0);
