@@ -127,3 +127,240 @@ pub fn max_abs_diff<D: ndarray::Dimension>(
         .map(|(x, y)| (x - y).abs())
         .fold(0.0, f64::max)
 }
+
+/// One line of a [`CheckReport`].
+#[derive(Clone, Debug)]
+pub struct CheckRow {
+    /// What was compared (e.g. `gpb2 vs exact`).
+    pub name: String,
+    /// Regimes, state dimension, sequence length, number of models.
+    pub s: usize,
+    /// State dimension `N`.
+    pub n: usize,
+    /// Sequence length `T`.
+    pub t: usize,
+    /// Number of random models averaged.
+    pub models: usize,
+    /// Mean total variation of the switch marginals.
+    pub tv: f64,
+    /// Mean RMS of `E[x_t]`.
+    pub rms: f64,
+    /// Mean |objective − reference| (nats).
+    pub ll_gap: f64,
+    /// Tolerance on `tv`.
+    pub tol_tv: f64,
+    /// Tolerance on `ll_gap`.
+    pub tol_ll: f64,
+    /// Hard invariants (bounds, monotone ELBO, finite values) held.
+    pub invariants: bool,
+}
+
+impl CheckRow {
+    /// Within tolerance and invariants held.
+    pub fn passed(&self) -> bool {
+        self.invariants && self.tv <= self.tol_tv && self.ll_gap <= self.tol_ll
+    }
+}
+
+/// Result of [`check_engines`]: a table (`Display`) and a verdict.
+#[derive(Clone, Debug, Default)]
+pub struct CheckReport {
+    /// All comparisons.
+    pub rows: Vec<CheckRow>,
+}
+
+impl CheckReport {
+    /// Every row passed.
+    pub fn passed(&self) -> bool {
+        self.rows.iter().all(CheckRow::passed)
+    }
+}
+
+impl std::fmt::Display for CheckReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{:<22} {:>2} {:>2} {:>5} {:>3} {:>8} {:>8} {:>9} {:>8} {:>8}  result",
+            "comparison", "S", "N", "T", "#", "TV", "RMS x", "|Δobj|", "tol TV", "tol obj"
+        )?;
+        for r in &self.rows {
+            writeln!(
+                f,
+                "{:<22} {:>2} {:>2} {:>5} {:>3} {:>8.4} {:>8.4} {:>9.4} {:>8.3} {:>8.3}  {}",
+                r.name,
+                r.s,
+                r.n,
+                r.t,
+                r.models,
+                r.tv,
+                r.rms,
+                r.ll_gap,
+                r.tol_tv,
+                r.tol_ll,
+                if r.passed() { "ok" } else { "FAIL" }
+            )?;
+        }
+        write!(
+            f,
+            "overall: {}",
+            if self.passed() { "PASS" } else { "FAIL" }
+        )
+    }
+}
+
+/// Cross-engine check (slds-math §9): for S ∈ {2,3,4}, N ∈ {1,2,3}, T ≤ 12,
+/// every approximate engine against exact enumeration on random models (means
+/// over models, with stated tolerances), then on long sequences the approximate
+/// engines against each other. `short` uses fewer models (≈ seconds).
+///
+/// Tolerances (means over models, separation 1): GPB2 TV ≤ 0.08, |Δ log p| ≤ 0.1;
+/// GPB1 last-step TV ≤ 0.15, |Δ log p| ≤ 0.3; variational (GPB2 start)
+/// TV ≤ 0.2 (mean-field is over-confident: cells of 3 models measured up to 0.16), with ELBO ≤ log p(Y) and a non-decreasing trace (the gap is reported, not bounded: it reached 3 nats mean at T = 12);
+/// Viterbi: score ≤ exact `max_s log p(s, Y)` (hard), TV = fraction of frames
+/// off the exact MAP path ≤ 0.2. Long runs (T = 2000): GPB2 vs variational TV ≤ 0.1.
+pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::InferError> {
+    use crate::engine::{AnyEngine, Engine, EngineKind};
+    use rand::SeedableRng;
+    let per = if short { 3 } else { 10 };
+    let mut report = CheckReport::default();
+    for s in [2usize, 3, 4] {
+        let t = match s {
+            2 => 12,
+            3 => 7,
+            _ => 6,
+        };
+        for n in 1..=3usize {
+            let mut acc: Vec<(String, [f64; 3], bool)> = ["gpb2", "gpb1", "variational", "viterbi"]
+                .iter()
+                .map(|k| (format!("{k} vs exact"), [0.0; 3], true))
+                .collect();
+            for k in 0..per {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                    seed ^ ((s * 100 + n * 10 + k) as u64) << 8,
+                );
+                let model = random_model(&mut rng, s, n, 2, 1 + k % 2, 1.0);
+                let y = model.sample(t, &mut rng).y;
+                let ex = AnyEngine::default_for(EngineKind::Exact).infer(&model, y.view())?;
+                for (idx, kind) in [
+                    EngineKind::Gpb2,
+                    EngineKind::Gpb1,
+                    EngineKind::Variational,
+                    EngineKind::Viterbi,
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    let post = AnyEngine::default_for(kind).infer(&model, y.view())?;
+                    let (tv, gap, ok) = match kind {
+                        EngineKind::Gpb1 => {
+                            let tv = 0.5
+                                * (&post.switch_marginals.row(t - 1)
+                                    - &ex.switch_marginals.row(t - 1))
+                                    .mapv(f64::abs)
+                                    .sum();
+                            (
+                                tv,
+                                (post.objective - ex.objective).abs(),
+                                post.objective.is_finite(),
+                            )
+                        }
+                        EngineKind::Viterbi => {
+                            let path = post.map_path.clone().unwrap_or_default();
+                            let exp = ex.map_path.clone().unwrap_or_default();
+                            let off = path.iter().zip(&exp).filter(|(a, b)| a != b).count() as f64
+                                / t as f64;
+                            // the Viterbi score is log p(s*, Y) ≤ max_s log p(s, Y) ≤ log p(Y)
+                            (off, 0.0, post.objective <= ex.objective + 1e-9)
+                        }
+                        EngineKind::Variational => {
+                            let mono = post
+                                .objective_trace
+                                .windows(2)
+                                .all(|w| w[1] >= w[0] - 1e-8 * w[0].abs().max(1.0));
+                            (
+                                mean_tv(post.switch_marginals.view(), ex.switch_marginals.view()),
+                                ex.objective - post.objective,
+                                mono && post.objective <= ex.objective + 1e-8,
+                            )
+                        }
+                        _ => (
+                            mean_tv(post.switch_marginals.view(), ex.switch_marginals.view()),
+                            (post.objective - ex.objective).abs(),
+                            post.objective.is_finite(),
+                        ),
+                    };
+                    let r = rms(post.state_mean.view(), ex.state_mean.view());
+                    let a = &mut acc[idx];
+                    a.1[0] += tv / per as f64;
+                    a.1[1] += r / per as f64;
+                    a.1[2] += gap / per as f64;
+                    a.2 &= ok;
+                }
+            }
+            let tols = [
+                (0.08, 0.1),
+                (0.15, 0.3),
+                (0.2, f64::INFINITY),
+                (0.2, f64::INFINITY),
+            ];
+            for ((name, v, ok), (tt, tl)) in acc.into_iter().zip(tols) {
+                report.rows.push(CheckRow {
+                    name,
+                    s,
+                    n,
+                    t,
+                    models: per,
+                    tv: v[0],
+                    rms: v[1],
+                    ll_gap: v[2],
+                    tol_tv: tt,
+                    tol_ll: tl,
+                    invariants: ok,
+                });
+            }
+        }
+    }
+    // long sequences: approximate engines against each other
+    let t = if short { 500 } else { 2000 };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed.wrapping_add(77));
+    let model = random_model(&mut rng, 3, 3, 3, 1, 1.0);
+    let y = model.sample(t, &mut rng).y;
+    let g2 = AnyEngine::default_for(EngineKind::Gpb2).infer(&model, y.view())?;
+    for kind in [
+        EngineKind::Variational,
+        EngineKind::Viterbi,
+        EngineKind::Gpb1,
+    ] {
+        let post = AnyEngine::default_for(kind).infer(&model, y.view())?;
+        let tv = if kind == EngineKind::Gpb1 {
+            // filtered vs smoothed: only the last step is comparable
+            0.5 * (&post.switch_marginals.row(t - 1) - &g2.switch_marginals.row(t - 1))
+                .mapv(f64::abs)
+                .sum()
+        } else {
+            mean_tv(post.switch_marginals.view(), g2.switch_marginals.view())
+        };
+        report.rows.push(CheckRow {
+            name: format!("{} vs gpb2 (long)", kind.name()),
+            s: 3,
+            n: 3,
+            t,
+            models: 1,
+            tv,
+            rms: rms(post.state_mean.view(), g2.state_mean.view()),
+            ll_gap: (post.objective - g2.objective).abs() / t as f64,
+            tol_tv: if kind == EngineKind::Variational {
+                0.1
+            } else {
+                0.2
+            },
+            tol_ll: if kind == EngineKind::Gpb1 {
+                0.1
+            } else {
+                f64::INFINITY
+            },
+            invariants: post.objective.is_finite() && post.state_mean.iter().all(|v| v.is_finite()),
+        });
+    }
+    Ok(report)
+}

@@ -396,3 +396,10 @@ fn engine_names_round_trip() {
     assert_eq!(c.max_paths(), 10);
     assert!(ExactConfig::builder().max_paths(0).check().is_err());
 }
+
+#[test]
+fn check_engines_short_passes() {
+    let report = slds_infer::testing::check_engines(true, 1).unwrap();
+    println!("{report}");
+    assert!(report.passed(), "{report}");
+}

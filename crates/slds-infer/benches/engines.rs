@@ -1,0 +1,41 @@
+//! Engine benchmarks: S = 4, N = M = 8, T = 10^4 (divide by T for µs per step).
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use slds_infer::testing::random_model;
+use slds_infer::{
+    Engine, Gpb1Config, Gpb2Config, VariationalConfig, VariationalInit, ViterbiConfig,
+};
+
+fn engines(c: &mut Criterion) {
+    let (s, n, m, t) = (4usize, 8usize, 8usize, 10_000usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let model = random_model(&mut rng, s, n, m, 1, 1.0);
+    let y = model.sample(t, &mut rng).y;
+    let id = format!("S{s}_N{n}_M{m}_T{t}");
+    let mut g = c.benchmark_group("engines");
+    g.sample_size(10);
+    g.bench_with_input(BenchmarkId::new("gpb2_filter_smoother", &id), &y, |b, y| {
+        b.iter(|| Gpb2Config::default().infer(&model, y.view()).unwrap())
+    });
+    g.bench_with_input(BenchmarkId::new("viterbi", &id), &y, |b, y| {
+        b.iter(|| ViterbiConfig::default().infer(&model, y.view()).unwrap())
+    });
+    g.bench_with_input(BenchmarkId::new("gpb1", &id), &y, |b, y| {
+        b.iter(|| Gpb1Config::default().infer(&model, y.view()).unwrap())
+    });
+    let one = VariationalConfig::builder()
+        .max_sweeps(1)
+        .init(VariationalInit::Uniform)
+        .check()
+        .unwrap();
+    g.bench_with_input(
+        BenchmarkId::new("variational_one_sweep", &id),
+        &y,
+        |b, y| b.iter(|| one.infer(&model, y.view()).unwrap()),
+    );
+    g.finish();
+}
+
+criterion_group!(benches, engines);
+criterion_main!(benches);
