@@ -1,1 +1,54 @@
-//! slds-learn (under construction).
+//! # slds-learn
+//!
+//! EM learning of switching linear dynamic systems, initialised as in
+//! Pavlović, Rehg & MacCormick (NIPS 2000, §2 and §5; `slds-math.md` §7):
+//!
+//! * [`em`]: validated [`EmConfig`] (engine, iteration cap, tolerance, fixed
+//!   parameter groups, ridge, eigenvalue floor, Dirichlet prior, bias, progress,
+//!   checkpoints), the driver [`fit`] and [`resume`];
+//! * [`init`]: [`init_from_hmm`] (Gaussian-output HMM → Viterbi labels → least
+//!   squares per regime) and seeded parallel restarts [`fit_with_restarts`];
+//! * [`persist`]: model files in the shared JSON schema and in bincode with a
+//!   header ([`save_model`], [`load_model`], …).
+//!
+//! Results never depend on the number of rayon threads: sequences and restarts
+//! run in parallel, their results are combined sequentially in index order.
+//!
+//! ```
+//! use rand::SeedableRng;
+//! use slds_infer::{testing::random_model, AnyEngine};
+//! use slds_learn::{fit, EmConfig, FixedParams};
+//!
+//! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+//! let truth = random_model(&mut rng, 2, 2, 2, 1, 2.0);
+//! let data: Vec<_> = (0..2).map(|_| truth.sample(40, &mut rng).y).collect();
+//! let views: Vec<_> = data.iter().map(|y| y.view()).collect();
+//! let cfg = EmConfig::new(AnyEngine::from_name("gpb2")?)
+//!     .max_iter(3)
+//!     .fixed(FixedParams { c: true, d: true, ..Default::default() })
+//!     .check()?;
+//! let result = fit(truth.clone(), &views, &cfg)?;
+//! assert_eq!(result.trace.len(), result.iterations + 1);
+//! let json = slds_learn::persist::to_json_string(&result.model)?;
+//! let back = slds_learn::persist::from_json_str(&json)?;
+//! assert_eq!(back.num_regimes(), 2);
+//! # Ok::<(), slds_learn::LearnError>(())
+//! ```
+#![warn(missing_docs)]
+// Index loops mirror the matrix formulas; `!(w > x)` is deliberate (NaN counts as too small).
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod em;
+mod error;
+pub mod init;
+mod linalg;
+mod mstep;
+pub mod persist;
+
+pub use em::{
+    fit, resume, EmConfig, EmConfigChecked, FitResult, FixedParams, IterRecord, Progress,
+};
+pub use error::LearnError;
+pub use init::{fit_with_restarts, init_from_hmm, InitConfig, InitReport, RestartResult};
+pub use mstep::{Kept, KeptParam};
+pub use persist::{load_model, save_model, Block, ModelFile};

@@ -1,0 +1,433 @@
+//! EM learning of an SLDS (slds-math §7): validated configuration, the driver
+//! [`fit`], checkpoints and [`resume`].
+//!
+//! Each iteration runs the configured engine on every sequence in parallel
+//! (rayon), adds the statistics sequentially in sequence order (so the result
+//! does not depend on the number of threads), then runs the M-step:
+//!
+//! * `[A_i … b_i] = S_xx̄ (S_x̄x̄ + λ D)⁻¹` by a Cholesky solve, where the ridge
+//!   `λ` ([`EmConfig::ridge`], default 0) is added to every diagonal entry of
+//!   `S_x̄x̄` except the bias entry (`D = diag(1, …, 1, 0)`); with `b_i` held
+//!   fixed, `A_i = (S_xz − b_i m_zᵀ)(S_zz + λ I)⁻¹`; with `A_i` fixed,
+//!   `b_i = (Σ w E[x_t] − A_i Σ w E[z_{t-1}]) / W_i`.
+//! * `Q_i = (S_xx − F S_xx̄ᵀ − S_xx̄ Fᵀ + F S_x̄x̄ Fᵀ) / W_i` with `F = [A_i b_i]`
+//!   (the expected residual covariance; equal to `(S_xx − F S_xx̄ᵀ)/W_i` at the
+//!   unregularised optimum), symmetrised, then an **eigenvalue floor**: every
+//!   eigenvalue below [`EmConfig::cov_floor`] (default `1e-6`) is raised to it.
+//!   The same floor applies to `R` and the initial covariances `V0_i`.
+//! * `Z[j][i] ∝ Σ ξ[j, i] + α` (Dirichlet pseudo-count [`EmConfig::dirichlet_alpha`],
+//!   default 0), `pi0[i] ∝ Σ_seq P(s_0 = i | Y) + α₀` ([`EmConfig::pi0_alpha`]).
+//! * `mu0_i, V0_i` from the `t = 0` posteriors given `s_0 = i`, pooled over sequences.
+//! * `[C d]` row by row from the posterior state moments over the observed
+//!   entries only, and `R_kl` as the mean of `E[e_k e_l]` (`e = y − C x − d`, new
+//!   `C, d`) over the time steps where both `k` and `l` are observed.
+//!
+//! A regime whose weight is at most [`EmConfig::min_weight`] keeps its previous
+//! parameters; this is recorded in [`IterRecord::kept`], not an error. A failing
+//! solve is an error naming the regime and parameter ([`LearnError::SolveFailed`]);
+//! nothing adds jitter silently.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use ndarray::ArrayView2;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use slds_infer::{
+    AnyEngine, Engine, EngineKind, InferError, ObjectiveKind, SldsModel, SldsPosterior,
+};
+
+use crate::mstep::{m_step, Kept};
+use crate::persist::{load_model, save_model};
+use crate::LearnError;
+
+/// Parameter groups held fixed by EM (`true` = not re-estimated).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FixedParams {
+    /// `A_i` (all lags).
+    pub a: bool,
+    /// `b_i` (also held when [`EmConfig::learn_bias`] is false).
+    pub b: bool,
+    /// `Q_i`.
+    pub q: bool,
+    /// Transition matrix `Z`.
+    pub z: bool,
+    /// `pi0`.
+    pub pi0: bool,
+    /// Initial state `mu0_i, V0_i`.
+    pub init: bool,
+    /// Emission matrix `C`.
+    pub c: bool,
+    /// Emission offset `d`.
+    pub d: bool,
+    /// Observation noise `R`.
+    pub r: bool,
+}
+
+/// When to draw a progress bar on stderr.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Progress {
+    /// Only when stderr is a terminal (default).
+    #[default]
+    Auto,
+    /// Always.
+    Always,
+    /// Never.
+    Never,
+}
+
+/// EM options (builder); [`EmConfig::check`] validates them into an [`EmConfigChecked`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EmConfig {
+    /// E-step engine (must produce sufficient statistics: not GPB1).
+    pub engine: AnyEngine,
+    /// Maximum number of M-steps (`≥ 1`, default 50).
+    pub max_iter: usize,
+    /// Stop when `|L_k − L_{k−1}| ≤ tol · max(|L_{k−1}|, 1)` for the engine's
+    /// summed objective `L` (default `1e-6`; finite, `≥ 0`).
+    pub tol: f64,
+    /// Parameter groups held fixed.
+    pub fixed: FixedParams,
+    /// Ridge `λ ≥ 0` added to the diagonal of `S_x̄x̄` except the bias entry (default 0).
+    pub ridge: f64,
+    /// Eigenvalue floor on `Q_i`, `R` and `V0_i` (default `1e-6`, `≥ 0`).
+    pub cov_floor: f64,
+    /// Dirichlet pseudo-count added to every expected transition count (default 0).
+    pub dirichlet_alpha: f64,
+    /// Pseudo-count added to every `Σ_seq P(s_0 = i | Y)` (default 0).
+    pub pi0_alpha: f64,
+    /// Whether `b_i` is estimated (default true); when false `b_i` stays as given.
+    pub learn_bias: bool,
+    /// Regimes (rows of `Z`, initial states) with weight `≤ min_weight` keep their
+    /// previous parameters (default `1e-6`).
+    pub min_weight: f64,
+    /// Progress bar policy.
+    pub progress: Progress,
+    /// Save the model after every iteration (atomically) to this path, in the
+    /// format given by its extension (see [`crate::persist::save_model`]).
+    pub checkpoint: Option<PathBuf>,
+}
+
+impl EmConfig {
+    /// Defaults: learn every parameter group, 50 iterations, `tol = 1e-6`,
+    /// no ridge, eigenvalue floor `1e-6`, no priors, learn the bias, progress Auto.
+    pub fn new(engine: AnyEngine) -> Self {
+        EmConfig {
+            engine,
+            max_iter: 50,
+            tol: 1e-6,
+            fixed: FixedParams::default(),
+            ridge: 0.0,
+            cov_floor: 1e-6,
+            dirichlet_alpha: 0.0,
+            pi0_alpha: 0.0,
+            learn_bias: true,
+            min_weight: 1e-6,
+            progress: Progress::Auto,
+            checkpoint: None,
+        }
+    }
+
+    /// The paper's setting (§2, §5): `C` fixed (the state is the joint angles,
+    /// `C = [I 0 …]`), `d` fixed, no bias (`b_i` stays as given);
+    /// `A, Q, R`, the initial state, `Z` and `pi0` learned.
+    pub fn paper(engine: AnyEngine) -> Self {
+        let mut c = Self::new(engine);
+        c.fixed.c = true;
+        c.fixed.d = true;
+        c.learn_bias = false;
+        c
+    }
+
+    /// Set the iteration cap.
+    pub fn max_iter(mut self, n: usize) -> Self {
+        self.max_iter = n;
+        self
+    }
+    /// Set the relative tolerance.
+    pub fn tol(mut self, tol: f64) -> Self {
+        self.tol = tol;
+        self
+    }
+    /// Set the fixed parameter groups.
+    pub fn fixed(mut self, fixed: FixedParams) -> Self {
+        self.fixed = fixed;
+        self
+    }
+    /// Set the ridge.
+    pub fn ridge(mut self, ridge: f64) -> Self {
+        self.ridge = ridge;
+        self
+    }
+    /// Set the covariance eigenvalue floor.
+    pub fn cov_floor(mut self, floor: f64) -> Self {
+        self.cov_floor = floor;
+        self
+    }
+    /// Set the Dirichlet pseudo-count of the rows of `Z`.
+    pub fn dirichlet_alpha(mut self, alpha: f64) -> Self {
+        self.dirichlet_alpha = alpha;
+        self
+    }
+    /// Set the pseudo-count of `pi0`.
+    pub fn pi0_alpha(mut self, alpha: f64) -> Self {
+        self.pi0_alpha = alpha;
+        self
+    }
+    /// Estimate `b_i` or keep it.
+    pub fn learn_bias(mut self, yes: bool) -> Self {
+        self.learn_bias = yes;
+        self
+    }
+    /// Set the minimum regime weight.
+    pub fn min_weight(mut self, w: f64) -> Self {
+        self.min_weight = w;
+        self
+    }
+    /// Set the progress policy.
+    pub fn progress(mut self, p: Progress) -> Self {
+        self.progress = p;
+        self
+    }
+    /// Save a checkpoint after every iteration.
+    pub fn checkpoint(mut self, path: impl Into<PathBuf>) -> Self {
+        self.checkpoint = Some(path.into());
+        self
+    }
+    /// Set the engine.
+    pub fn engine(mut self, engine: AnyEngine) -> Self {
+        self.engine = engine;
+        self
+    }
+
+    /// Validate.
+    pub fn check(self) -> Result<EmConfigChecked, LearnError> {
+        if self.engine.kind() == EngineKind::Gpb1 {
+            return Err(LearnError::config(
+                "engine",
+                "gpb1 only filters and returns no sufficient statistics; use gpb2, viterbi, variational or exact",
+            ));
+        }
+        if self.max_iter == 0 {
+            return Err(LearnError::config("max_iter", "must be at least 1"));
+        }
+        for (name, v) in [
+            ("tol", self.tol),
+            ("ridge", self.ridge),
+            ("cov_floor", self.cov_floor),
+            ("dirichlet_alpha", self.dirichlet_alpha),
+            ("pi0_alpha", self.pi0_alpha),
+            ("min_weight", self.min_weight),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(LearnError::config(
+                    name,
+                    format!("must be finite and >= 0, got {v}"),
+                ));
+            }
+        }
+        Ok(EmConfigChecked(self))
+    }
+}
+
+/// A validated [`EmConfig`], accepted by [`fit`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct EmConfigChecked(EmConfig);
+
+impl EmConfigChecked {
+    /// The validated options.
+    pub fn inner(&self) -> &EmConfig {
+        &self.0
+    }
+}
+
+/// One EM iteration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IterRecord {
+    /// Number of M-steps applied to the model this record evaluates (0 = the initial model).
+    pub iteration: usize,
+    /// The engine's objective summed over sequences, for that model.
+    pub objective: f64,
+    /// What the objective is (log-likelihood, Viterbi score, ELBO, …).
+    pub objective_kind: ObjectiveKind,
+    /// Largest absolute change of any parameter made by M-step `iteration`
+    /// (0 for record 0).
+    pub param_change: f64,
+    /// Wall time of the E-step evaluating this model plus M-step `iteration`, in seconds.
+    pub seconds: f64,
+    /// Regimes whose parameters M-step `iteration` kept for lack of weight.
+    pub kept: Vec<Kept>,
+}
+
+/// The outcome of [`fit`].
+#[derive(Clone, Debug)]
+pub struct FitResult {
+    /// The learned model.
+    pub model: SldsModel,
+    /// `trace[k]` evaluates the model after `k` M-steps; the last entry is `model`.
+    pub trace: Vec<IterRecord>,
+    /// Whether the relative objective change fell below `tol` before the cap.
+    pub converged: bool,
+    /// Number of M-steps performed.
+    pub iterations: usize,
+}
+
+impl FitResult {
+    /// The objective of the returned model (last trace entry).
+    pub fn final_objective(&self) -> f64 {
+        self.trace.last().map_or(f64::NAN, |r| r.objective)
+    }
+}
+
+fn progress_bar(p: Progress, len: u64) -> indicatif::ProgressBar {
+    let show = match p {
+        Progress::Always => true,
+        Progress::Never => false,
+        Progress::Auto => std::io::stderr().is_terminal(),
+    };
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new(len);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("EM {bar:30} {pos}/{len} {msg} [{elapsed}]")
+    {
+        pb.set_style(style);
+    }
+    pb
+}
+
+/// Check the sequences against the model and the configuration.
+pub(crate) fn check_inputs(
+    model: &SldsModel,
+    sequences: &[ArrayView2<f64>],
+    cfg: &EmConfigChecked,
+) -> Result<(), LearnError> {
+    model.validate()?;
+    if sequences.is_empty() {
+        return Err(LearnError::data("no training sequences"));
+    }
+    for (k, y) in sequences.iter().enumerate() {
+        model
+            .check_observations(*y)
+            .map_err(|source| LearnError::InvalidSequence {
+                sequence: k,
+                source,
+            })?;
+    }
+    let f = cfg.inner().fixed;
+    if matches!(model.emission, slds_infer::EmissionSpec::PerRegime(_)) && !(f.c && f.d && f.r) {
+        return Err(LearnError::Unsupported {
+            reason: "learning a per-regime emission; hold c, d and r fixed".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Run the E-step on every sequence in parallel; results in sequence order.
+pub(crate) fn e_step(
+    engine: &AnyEngine,
+    model: &SldsModel,
+    sequences: &[ArrayView2<f64>],
+    iteration: usize,
+) -> Result<(Vec<SldsPosterior>, f64, ObjectiveKind), LearnError> {
+    let results: Vec<Result<SldsPosterior, InferError>> = sequences
+        .par_iter()
+        .map(|y| engine.infer(model, *y))
+        .collect();
+    let mut posts = Vec::with_capacity(results.len());
+    for (k, r) in results.into_iter().enumerate() {
+        posts.push(r.map_err(|source| LearnError::EStep {
+            sequence: k,
+            iteration,
+            source,
+        })?);
+    }
+    let mut obj = 0.0;
+    for p in &posts {
+        obj += p.objective;
+    }
+    let kind = posts[0].objective_kind;
+    if !obj.is_finite() {
+        return Err(LearnError::NonFiniteObjective {
+            iteration,
+            value: obj,
+        });
+    }
+    Ok((posts, obj, kind))
+}
+
+/// EM from `model` on `sequences` (each `T_k × M`, NaN = missing).
+///
+/// Stops when the relative change of the engine's summed objective is at most
+/// `tol`, or after `max_iter` M-steps; the returned model is always evaluated
+/// (its objective is the last trace entry).
+pub fn fit(
+    model: SldsModel,
+    sequences: &[ArrayView2<f64>],
+    cfg: &EmConfigChecked,
+) -> Result<FitResult, LearnError> {
+    check_inputs(&model, sequences, cfg)?;
+    let c = cfg.inner();
+    let pb = progress_bar(c.progress, c.max_iter as u64);
+    let mut model = model;
+    let mut trace: Vec<IterRecord> = Vec::new();
+    let mut iterations = 0;
+    let mut converged = false;
+    let mut pending: Option<(f64, Vec<Kept>, Instant)> = None;
+    loop {
+        let started = pending.as_ref().map_or_else(Instant::now, |p| p.2);
+        let (posts, obj, kind) = e_step(&c.engine, &model, sequences, iterations)?;
+        let (param_change, kept) = pending.take().map_or((0.0, Vec::new()), |p| (p.0, p.1));
+        if let Some(prev) = trace.last() {
+            if (obj - prev.objective).abs() <= c.tol * prev.objective.abs().max(1.0) {
+                converged = true;
+            }
+        }
+        trace.push(IterRecord {
+            iteration: iterations,
+            objective: obj,
+            objective_kind: kind,
+            param_change,
+            seconds: started.elapsed().as_secs_f64(),
+            kept,
+        });
+        pb.set_message(format!("{} {:.6e}", kind_name(kind), obj));
+        if converged || iterations >= c.max_iter {
+            break;
+        }
+        let t0 = Instant::now();
+        let (new, change, kept) = m_step(&model, sequences, &posts, cfg)?;
+        drop(posts);
+        model = new;
+        iterations += 1;
+        if let Some(path) = &c.checkpoint {
+            save_model(path, &model)?;
+        }
+        pb.inc(1);
+        pending = Some((change, kept, t0));
+    }
+    pb.finish_and_clear();
+    Ok(FitResult {
+        model,
+        trace,
+        converged,
+        iterations,
+    })
+}
+
+fn kind_name(k: ObjectiveKind) -> &'static str {
+    match k {
+        ObjectiveKind::LogLikelihood => "log p(Y)",
+        ObjectiveKind::ApproxLogLikelihood => "≈log p(Y)",
+        ObjectiveKind::ViterbiLogScore => "viterbi",
+        ObjectiveKind::Elbo => "elbo",
+    }
+}
+
+/// Load a checkpoint written by [`fit`] (any model file), to continue with [`fit`].
+pub fn resume(path: impl AsRef<Path>) -> Result<SldsModel, LearnError> {
+    load_model(path)
+}

@@ -1,0 +1,440 @@
+//! The M-step of slds-math §7 on the engines' sufficient statistics.
+
+use ndarray::{Array1, Array2, ArrayView2, Axis};
+use serde::{Deserialize, Serialize};
+use slds_infer::{EmissionSpec, SldsModel, SldsPosterior, SuffStats};
+use slds_markov::MarkovChain;
+
+use crate::em::EmConfigChecked;
+use crate::linalg::{eig_floor, is_pd, solve_right_spd};
+use crate::LearnError;
+
+/// Which parameter group of a regime the M-step left unchanged for lack of weight.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KeptParam {
+    /// `A_i, b_i, Q_i` (`W_i` below `min_weight`).
+    Dynamics,
+    /// `mu0_i, V0_i` (`Σ_seq P(s_0 = i | Y)` below `min_weight`).
+    Initial,
+    /// Row `i` of `Z` (no expected transitions out of `i` and no prior).
+    TransitionRow,
+}
+
+/// A regime whose parameters were kept from the previous iteration (not an error).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Kept {
+    /// The regime.
+    pub regime: usize,
+    /// What was kept.
+    pub param: KeptParam,
+}
+
+/// Statistics of all sequences, added in sequence order.
+pub(crate) struct Totals {
+    pub stats: SuffStats,
+    pub transitions: Array2<f64>,
+}
+
+pub(crate) fn accumulate(model: &SldsModel, posts: &[SldsPosterior]) -> Result<Totals, LearnError> {
+    let (s, n, p) = (model.num_regimes(), model.state_dim(), model.stacked_dim());
+    let mut stats = SuffStats::zeros(s, n, p);
+    let mut transitions = Array2::zeros((s, s));
+    for (k, post) in posts.iter().enumerate() {
+        let st = post.stats.as_ref().ok_or_else(|| LearnError::Unsupported {
+            reason: format!(
+                "engine `{}` returned no sufficient statistics for sequence {k}; use a smoothing engine",
+                post.engine
+            ),
+        })?;
+        stats.accumulate(st);
+        transitions += &post.expected_transitions;
+    }
+    Ok(Totals { stats, transitions })
+}
+
+fn mat_of(v: &[f64], r: usize, c: usize) -> Array2<f64> {
+    Array2::from_shape_vec((r, c), v.to_vec()).expect("shape")
+}
+
+fn adiff<D: ndarray::Dimension>(a: &ndarray::Array<f64, D>, b: &ndarray::Array<f64, D>) -> f64 {
+    a.iter()
+        .zip(b.iter())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// One M-step. Returns the new model, the maximum absolute parameter change and
+/// the regimes whose parameters were kept.
+pub(crate) fn m_step(
+    model: &SldsModel,
+    sequences: &[ArrayView2<f64>],
+    posts: &[SldsPosterior],
+    cfg: &EmConfigChecked,
+) -> Result<(SldsModel, f64, Vec<Kept>), LearnError> {
+    let c = cfg.inner();
+    let fixed = c.fixed;
+    let (s, n, pdim) = (model.num_regimes(), model.state_dim(), model.stacked_dim());
+    let tot = accumulate(model, posts)?;
+    let st = &tot.stats;
+    let mut kept = Vec::new();
+    let mut change = 0.0_f64;
+    let mut new = model.clone();
+    let learn_a = !fixed.a;
+    let learn_b = !fixed.b && c.learn_bias;
+    let k1 = pdim + 1;
+
+    // ---- dynamics -------------------------------------------------------
+    if learn_a || learn_b || !fixed.q {
+        for i in 0..s {
+            let w = st.w[i];
+            if !(w > c.min_weight) {
+                kept.push(Kept {
+                    regime: i,
+                    param: KeptParam::Dynamics,
+                });
+                continue;
+            }
+            let g: Vec<f64> = st.s_x_xbar.index_axis(Axis(0), i).iter().copied().collect(); // n × k1
+            let h: Vec<f64> = st
+                .s_xbar_xbar
+                .index_axis(Axis(0), i)
+                .iter()
+                .copied()
+                .collect(); // k1 × k1
+            let sxx: Vec<f64> = st.s_xx.index_axis(Axis(0), i).iter().copied().collect(); // n × n
+            let old = &model.dynamics[i];
+            // F = [A b], n × k1
+            let mut f = vec![0.0; n * k1];
+            for r in 0..n {
+                for q in 0..pdim {
+                    f[r * k1 + q] = old.a[[r, q]];
+                }
+                f[r * k1 + pdim] = old.b[r];
+            }
+            if learn_a && learn_b {
+                let mut hr = h.clone();
+                for q in 0..pdim {
+                    hr[q * k1 + q] += c.ridge;
+                }
+                f = solve_right_spd(&g, n, &hr, k1).map_err(|pivot| LearnError::SolveFailed {
+                    regime: i,
+                    param: "a, b".into(),
+                    pivot,
+                })?;
+            } else if learn_a {
+                // A = (G_xz − b m_zᵀ) (H_zz + λI)⁻¹ with b fixed.
+                let mut hz = vec![0.0; pdim * pdim];
+                for a in 0..pdim {
+                    for b in 0..pdim {
+                        hz[a * pdim + b] = h[a * k1 + b];
+                    }
+                    hz[a * pdim + a] += c.ridge;
+                }
+                let mut rhs = vec![0.0; n * pdim];
+                for r in 0..n {
+                    for q in 0..pdim {
+                        rhs[r * pdim + q] = g[r * k1 + q] - old.b[r] * h[pdim * k1 + q];
+                    }
+                }
+                let a = solve_right_spd(&rhs, n, &hz, pdim).map_err(|pivot| {
+                    LearnError::SolveFailed {
+                        regime: i,
+                        param: "a".into(),
+                        pivot,
+                    }
+                })?;
+                for r in 0..n {
+                    f[r * k1..r * k1 + pdim].copy_from_slice(&a[r * pdim..(r + 1) * pdim]);
+                }
+            } else if learn_b {
+                // b = (Σ w E[x] − A Σ w E[z_{t-1}]) / W with A fixed.
+                for r in 0..n {
+                    let mut v = g[r * k1 + pdim];
+                    for q in 0..pdim {
+                        v -= f[r * k1 + q] * h[q * k1 + pdim];
+                    }
+                    f[r * k1 + pdim] = v / w;
+                }
+            }
+            let dy = &mut new.dynamics[i];
+            for r in 0..n {
+                for q in 0..pdim {
+                    dy.a[[r, q]] = f[r * k1 + q];
+                }
+                dy.b[r] = f[r * k1 + pdim];
+            }
+            if !fixed.q {
+                // W Q = S_xx − F Gᵀ − G Fᵀ + F H Fᵀ (= S_xx − F Gᵀ at the unregularised optimum).
+                let mut fh = vec![0.0; n * k1];
+                slds_gauss::dense::matmul_slice(&f, &h, &mut fh, n, k1, k1);
+                let mut q = vec![0.0; n * n];
+                for a in 0..n {
+                    for b in 0..n {
+                        let mut v = sxx[a * n + b];
+                        for k in 0..k1 {
+                            v += -f[a * k1 + k] * g[b * k1 + k] - g[a * k1 + k] * f[b * k1 + k]
+                                + fh[a * k1 + k] * f[b * k1 + k];
+                        }
+                        q[a * n + b] = v / w;
+                    }
+                }
+                let min = eig_floor(&mut q, n, c.cov_floor);
+                if !is_pd(&q, n) {
+                    return Err(LearnError::NotPositiveDefinite {
+                        regime: i,
+                        param: "q",
+                        min_eig: min,
+                    });
+                }
+                dy.q = mat_of(&q, n, n);
+            }
+            change = change
+                .max(adiff(&dy.a, &old.a))
+                .max(adiff(&dy.b, &old.b))
+                .max(adiff(&dy.q, &old.q));
+        }
+    }
+
+    // ---- chain -------------------------------------------------------------
+    if !fixed.z || !fixed.pi0 {
+        let old_z = model.chain.transition();
+        let old_pi = model.chain.pi0();
+        let mut z = old_z.clone();
+        if !fixed.z {
+            for j in 0..s {
+                let row: Vec<f64> = (0..s)
+                    .map(|i| tot.transitions[[j, i]] + c.dirichlet_alpha)
+                    .collect();
+                let sum: f64 = row.iter().sum();
+                if !(sum > c.min_weight) {
+                    kept.push(Kept {
+                        regime: j,
+                        param: KeptParam::TransitionRow,
+                    });
+                    continue;
+                }
+                for i in 0..s {
+                    z[[j, i]] = row[i] / sum;
+                }
+            }
+        }
+        let mut pi = old_pi.clone();
+        if !fixed.pi0 {
+            let row: Vec<f64> = (0..s).map(|i| st.init_w[i] + c.pi0_alpha).collect();
+            let sum: f64 = row.iter().sum();
+            if sum > 0.0 {
+                pi = Array1::from_iter(row.iter().map(|v| v / sum));
+            }
+        }
+        change = change.max(adiff(&z, old_z)).max(adiff(&pi, old_pi));
+        new.chain = crate::persist::canonical_chain(&MarkovChain::new(pi, z)?)?;
+    }
+
+    // ---- initial state ---------------------------------------------------
+    if !fixed.init {
+        for i in 0..s {
+            if !(st.init_w[i] > c.min_weight) {
+                kept.push(Kept {
+                    regime: i,
+                    param: KeptParam::Initial,
+                });
+                continue;
+            }
+            let mean = st.init_mean.row(i).to_owned();
+            let mut cov = vec![0.0; pdim * pdim];
+            for a in 0..pdim {
+                for b in 0..pdim {
+                    cov[a * pdim + b] = st.init_second[[i, a, b]] - mean[a] * mean[b];
+                }
+            }
+            let min = eig_floor(&mut cov, pdim, c.cov_floor);
+            if !is_pd(&cov, pdim) {
+                return Err(LearnError::NotPositiveDefinite {
+                    regime: i,
+                    param: "initial.cov",
+                    min_eig: min,
+                });
+            }
+            let init = &mut new.initial[i];
+            change = change
+                .max(adiff(&mean, &init.mean))
+                .max(adiff(&mat_of(&cov, pdim, pdim), &init.cov));
+            init.mean = mean;
+            init.cov = mat_of(&cov, pdim, pdim);
+        }
+    }
+
+    // ---- emission ------------------------------------------------------------
+    if !(fixed.c && fixed.d && fixed.r) {
+        let em = match &mut new.emission {
+            EmissionSpec::Shared(e) => e,
+            EmissionSpec::PerRegime(_) => {
+                return Err(LearnError::Unsupported {
+                    reason: "learning a per-regime emission (the posterior state moments are not \
+                             regime-conditioned); hold c, d and r fixed"
+                        .into(),
+                })
+            }
+        };
+        let m = em.c.nrows();
+        let old_c = em.c.clone();
+        let old_d = em.d.clone();
+        let old_r = em.r.clone();
+        let n1 = n + 1;
+        if !fixed.c || !fixed.d {
+            // Per observed row k: H_k = Σ_{t: y_tk observed} E[x̃ x̃ᵀ], g_k = Σ y_tk E[x̃].
+            let mut h_all = vec![0.0; n1 * n1];
+            let mut h_miss = vec![vec![0.0; n1 * n1]; m];
+            let mut g = vec![0.0; m * n1];
+            let mut ht = vec![0.0; n1 * n1];
+            for (y, post) in sequences.iter().zip(posts) {
+                for t in 0..y.nrows() {
+                    let mu = post.state_mean.row(t);
+                    let cov = post.state_cov.index_axis(Axis(0), t);
+                    for a in 0..n {
+                        for b in 0..n {
+                            ht[a * n1 + b] = cov[[a, b]] + mu[a] * mu[b];
+                        }
+                        ht[a * n1 + n] = mu[a];
+                        ht[n * n1 + a] = mu[a];
+                    }
+                    ht[n * n1 + n] = 1.0;
+                    for (x, v) in h_all.iter_mut().zip(&ht) {
+                        *x += v;
+                    }
+                    for k in 0..m {
+                        let yk = y[[t, k]];
+                        if yk.is_nan() {
+                            for (x, v) in h_miss[k].iter_mut().zip(&ht) {
+                                *x += v;
+                            }
+                        } else {
+                            for a in 0..n {
+                                g[k * n1 + a] += yk * mu[a];
+                            }
+                            g[k * n1 + n] += yk;
+                        }
+                    }
+                }
+            }
+            for k in 0..m {
+                let hk: Vec<f64> = h_all.iter().zip(&h_miss[k]).map(|(a, b)| a - b).collect();
+                let cnt = hk[n * n1 + n];
+                if !(cnt > 0.5) {
+                    continue; // row never observed: keep it
+                }
+                let gk = &g[k * n1..(k + 1) * n1];
+                if !fixed.c && !fixed.d {
+                    let f = solve_right_spd(gk, 1, &hk, n1).map_err(|pivot| {
+                        LearnError::SolveFailed {
+                            regime: 0,
+                            param: format!("c[{k}], d[{k}]"),
+                            pivot,
+                        }
+                    })?;
+                    for a in 0..n {
+                        em.c[[k, a]] = f[a];
+                    }
+                    em.d[k] = f[n];
+                } else if !fixed.c {
+                    let mut hx = vec![0.0; n * n];
+                    for a in 0..n {
+                        for b in 0..n {
+                            hx[a * n + b] = hk[a * n1 + b];
+                        }
+                    }
+                    let rhs: Vec<f64> = (0..n).map(|a| gk[a] - em.d[k] * hk[n * n1 + a]).collect();
+                    let f = solve_right_spd(&rhs, 1, &hx, n).map_err(|pivot| {
+                        LearnError::SolveFailed {
+                            regime: 0,
+                            param: format!("c[{k}]"),
+                            pivot,
+                        }
+                    })?;
+                    for a in 0..n {
+                        em.c[[k, a]] = f[a];
+                    }
+                } else {
+                    let mut v = gk[n];
+                    for a in 0..n {
+                        v -= em.c[[k, a]] * hk[n * n1 + a];
+                    }
+                    em.d[k] = v / cnt;
+                }
+            }
+        }
+        if !fixed.r {
+            // R_kl = mean over t with k, l observed of E[e_k e_l], e = y − C x − d.
+            let mut acc = vec![0.0; m * m];
+            let mut cnt = vec![0.0; m * m];
+            let mut e = vec![0.0; m];
+            let mut cp = vec![0.0; m * n];
+            let mut obs = vec![false; m];
+            for (y, post) in sequences.iter().zip(posts) {
+                for t in 0..y.nrows() {
+                    let mu = post.state_mean.row(t);
+                    let cov = post.state_cov.index_axis(Axis(0), t);
+                    for k in 0..m {
+                        obs[k] = !y[[t, k]].is_nan();
+                        if obs[k] {
+                            let mut v = y[[t, k]] - em.d[k];
+                            for a in 0..n {
+                                v -= em.c[[k, a]] * mu[a];
+                            }
+                            e[k] = v;
+                            for b in 0..n {
+                                let mut s = 0.0;
+                                for a in 0..n {
+                                    s += em.c[[k, a]] * cov[[a, b]];
+                                }
+                                cp[k * n + b] = s;
+                            }
+                        }
+                    }
+                    for k in 0..m {
+                        if !obs[k] {
+                            continue;
+                        }
+                        for l in 0..m {
+                            if !obs[l] {
+                                continue;
+                            }
+                            let mut v = e[k] * e[l];
+                            for b in 0..n {
+                                v += cp[k * n + b] * em.c[[l, b]];
+                            }
+                            acc[k * m + l] += v;
+                            cnt[k * m + l] += 1.0;
+                        }
+                    }
+                }
+            }
+            let mut r = vec![0.0; m * m];
+            for k in 0..m {
+                for l in 0..m {
+                    r[k * m + l] = if cnt[k * m + l] > 0.0 {
+                        acc[k * m + l] / cnt[k * m + l]
+                    } else {
+                        old_r[[k, l]]
+                    };
+                }
+            }
+            let min = eig_floor(&mut r, m, c.cov_floor);
+            if !is_pd(&r, m) {
+                return Err(LearnError::NotPositiveDefinite {
+                    regime: 0,
+                    param: "r",
+                    min_eig: min,
+                });
+            }
+            em.r = mat_of(&r, m, m);
+        }
+        change = change
+            .max(adiff(&em.c, &old_c))
+            .max(adiff(&em.d, &old_d))
+            .max(adiff(&em.r, &old_r));
+    }
+    new.validate()?;
+    Ok((new, change, kept))
+}

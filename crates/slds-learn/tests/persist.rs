@@ -1,0 +1,298 @@
+//! Persistence: exact round trips, the schema example, typed errors, fuzzing.
+
+use proptest::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use slds_infer::testing::random_model;
+use slds_infer::SldsModel;
+use slds_learn::persist::{
+    canonical_chain, file_from_bincode, file_from_bytes, file_from_json_str, file_to_bincode,
+    file_to_json_string, from_bincode, from_json_str, to_bincode, to_json_string, ModelDto,
+};
+use slds_learn::{load_model, save_model, Block, LearnError, ModelFile};
+
+/// A random model with a canonical chain (see `canonical_chain`).
+fn model(seed: u64, s: usize, n: usize, m: usize, p: usize) -> SldsModel {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut m = random_model(&mut rng, s, n, m, p, 1.0);
+    m.chain = canonical_chain(&m.chain).unwrap();
+    m
+}
+
+fn dto(m: &SldsModel) -> ModelDto {
+    ModelDto::from_model(m, None)
+}
+
+const EXAMPLE: &str = r#"{
+  "format": "slds-model", "version": 1,
+  "regimes": 2, "state_dim": 1, "obs_dim": 2, "order": 2,
+  "initial_probs": [0.25, 0.75],
+  "transition": [[0.9, 0.1], [0.2, 0.8]],
+  "dynamics": [
+    { "a": [[1.5, -0.6]], "b": [0.0], "q": [[0.01]] },
+    { "a": [[0.5, 0.1]],  "b": [1.0], "q": [[0.04]] }
+  ],
+  "initial_state": [
+    { "mean": [0.0, 0.0], "cov": [[1.0, 0.0], [0.0, 1.0]] },
+    { "mean": [1.0, 1.0], "cov": [[2.0, 0.5], [0.5, 2.0]] }
+  ],
+  "emission": { "c": [[1.0], [0.5]], "d": [0.0, 0.1], "r": [[0.1, 0.0], [0.0, 0.2]] },
+  "comment": "unknown fields are ignored"
+}"#;
+
+#[test]
+fn json_round_trip_is_exact() {
+    for (seed, s, n, m, p) in [(1, 1, 1, 1, 1), (2, 3, 2, 3, 2), (3, 4, 3, 2, 3)] {
+        let a = model(seed, s, n, m, p);
+        let json = to_json_string(&a).unwrap();
+        let b = from_json_str(&json).unwrap();
+        assert_eq!(dto(&a), dto(&b), "seed {seed}");
+        assert_eq!(json, to_json_string(&b).unwrap());
+    }
+}
+
+/// A non-canonical chain changes by at most an ulp or so on loading; everything
+/// else is exact.
+#[test]
+fn non_canonical_chain_round_trips_to_an_ulp() {
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let a = random_model(&mut rng, 3, 2, 3, 2, 1.0);
+    let b = from_json_str(&to_json_string(&a).unwrap()).unwrap();
+    let (da, db) = (dto(&a), dto(&b));
+    assert_eq!(da.dynamics, db.dynamics);
+    assert_eq!(da.initial_state, db.initial_state);
+    assert_eq!(da.emission, db.emission);
+    for (ra, rb) in da.transition.iter().zip(&db.transition) {
+        for (x, y) in ra.iter().zip(rb) {
+            assert!((x - y).abs() <= 4.0 * f64::EPSILON, "{x} vs {y}");
+        }
+    }
+    // and the canonical form is a fixed point
+    let c = canonical_chain(&a.chain).unwrap();
+    let again = slds_markov::MarkovChain::new(c.pi0().clone(), c.transition().clone()).unwrap();
+    assert_eq!(again.transition(), c.transition());
+    assert_eq!(again.pi0(), c.pi0());
+}
+
+#[test]
+fn bincode_round_trip_is_exact() {
+    for (seed, s, n, m, p) in [(4, 1, 1, 1, 1), (5, 3, 2, 3, 2), (6, 2, 4, 4, 2)] {
+        let a = model(seed, s, n, m, p);
+        let bytes = to_bincode(&a).unwrap();
+        assert_eq!(&bytes[..8], b"SLDSMDL\0");
+        let b = from_bincode(&bytes).unwrap();
+        assert_eq!(dto(&a), dto(&b), "seed {seed}");
+        assert_eq!(bytes, to_bincode(&b).unwrap());
+    }
+}
+
+#[test]
+fn files_by_extension_and_blocks() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = model(7, 4, 2, 2, 2);
+    let blocks = vec![
+        Block {
+            name: "walk".into(),
+            offset: 0,
+            len: 2,
+        },
+        Block {
+            name: "jog".into(),
+            offset: 2,
+            len: 2,
+        },
+    ];
+    for name in ["m.json", "m.bin", "m.slds"] {
+        let path = dir.path().join(name);
+        save_model(&path, &a).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(
+            bytes.starts_with(b"SLDSMDL\0"),
+            !name.ends_with(".json"),
+            "{name}"
+        );
+        let b = load_model(&path).unwrap();
+        assert_eq!(dto(&a), dto(&b));
+        let f = ModelFile {
+            model: a.clone(),
+            blocks: Some(blocks.clone()),
+        };
+        slds_learn::persist::save_model_file(&path, &f).unwrap();
+        let g = slds_learn::persist::load_model_file(&path).unwrap();
+        assert_eq!(g.blocks.as_ref(), Some(&blocks));
+        assert_eq!(dto(&g.model), dto(&a));
+    }
+    // no temporary files left behind
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 3, "{names:?}");
+    // JSON without blocks has no "blocks" key; with blocks it has
+    let json = to_json_string(&a).unwrap();
+    assert!(!json.contains("blocks"));
+    let json = file_to_json_string(&ModelFile {
+        model: a.clone(),
+        blocks: Some(blocks.clone()),
+    })
+    .unwrap();
+    assert!(json.contains("\"blocks\""));
+    assert_eq!(file_from_json_str(&json).unwrap().blocks, Some(blocks));
+}
+
+#[test]
+fn schema_example_loads() {
+    let m = from_json_str(EXAMPLE).unwrap();
+    assert_eq!(
+        (m.num_regimes(), m.state_dim(), m.obs_dim(), m.order()),
+        (2, 1, 2, 2)
+    );
+    assert_eq!(m.chain.transition()[[1, 0]], 0.2);
+    assert_eq!(m.chain.pi0()[1], 0.75);
+    assert_eq!(m.dynamics[0].a[[0, 1]], -0.6);
+    assert_eq!(m.dynamics[1].b[0], 1.0);
+    assert_eq!(m.initial[1].cov[[0, 1]], 0.5);
+    assert_eq!(m.emission.get(0).c[[1, 0]], 0.5);
+    // per-regime emission as a list
+    let per = EXAMPLE.replace(
+        r#""emission": { "c": [[1.0], [0.5]], "d": [0.0, 0.1], "r": [[0.1, 0.0], [0.0, 0.2]] }"#,
+        r#""emission": [ { "c": [[1.0], [0.5]], "d": [0.0, 0.1], "r": [[0.1, 0.0], [0.0, 0.2]] },
+                         { "c": [[2.0], [0.5]], "d": [0.0, 0.3], "r": [[0.3, 0.0], [0.0, 0.2]] } ]"#,
+    );
+    let m = from_json_str(&per).unwrap();
+    assert_eq!(m.emission.get(1).c[[0, 0]], 2.0);
+    let back = from_json_str(&to_json_string(&m).unwrap()).unwrap();
+    assert_eq!(dto(&back), dto(&m));
+}
+
+fn err(s: &str) -> LearnError {
+    from_json_str(s).expect_err("must fail")
+}
+
+#[test]
+fn json_errors_are_typed() {
+    assert!(matches!(err("{"), LearnError::Format { .. }));
+    assert!(matches!(err("[1, 2]"), LearnError::Format { .. }));
+    assert!(matches!(
+        err(&EXAMPLE.replace("\"slds-model\"", "\"hmm\"")),
+        LearnError::WrongKind { .. }
+    ));
+    assert!(matches!(
+        err(&EXAMPLE.replace("\"version\": 1", "\"version\": 2")),
+        LearnError::WrongVersion { found: 2, .. }
+    ));
+    match err(&EXAMPLE.replace("\"regimes\": 2", "\"regimes\": 3")) {
+        LearnError::Field { field, .. } => assert_eq!(field, "initial_probs"),
+        e => panic!("{e}"),
+    }
+    match err(&EXAMPLE.replace("[[0.5, 0.1]]", "[[0.5]]")) {
+        LearnError::Field { field, .. } => assert_eq!(field, "dynamics[1].a[0]"),
+        e => panic!("{e}"),
+    }
+    match err(&EXAMPLE.replace("\"q\": [[0.04]]", "\"q\": [[-0.04]]")) {
+        LearnError::Infer(e) => assert!(e.to_string().contains("dynamics[1].q"), "{e}"),
+        e => panic!("{e}"),
+    }
+    assert!(matches!(
+        err(&EXAMPLE.replace("[0.2, 0.8]", "[0.3, 0.8]")),
+        LearnError::Markov(_)
+    ));
+    match err(&EXAMPLE.replace("\"mean\": [1.0, 1.0]", "\"mean\": [1.0]")) {
+        LearnError::Field { field, .. } => assert_eq!(field, "initial_state[1].mean"),
+        e => panic!("{e}"),
+    }
+    assert!(matches!(
+        err(&EXAMPLE.replace("\"order\": 2", "\"order\": 0")),
+        LearnError::Field { .. }
+    ));
+    let bad_blocks = EXAMPLE.replace(
+        "\"comment\"",
+        r#""blocks": [{"name": "a", "offset": 0, "len": 2}, {"name": "b", "offset": 1, "len": 1}], "comment""#,
+    );
+    match file_from_json_str(&bad_blocks).expect_err("overlap") {
+        LearnError::Field { field, .. } => assert_eq!(field, "blocks[1]"),
+        e => panic!("{e}"),
+    }
+}
+
+#[test]
+fn bincode_errors_are_typed() {
+    let good = to_bincode(&model(8, 2, 2, 2, 2)).unwrap();
+    assert!(matches!(
+        from_bincode(&good[..5]),
+        Err(LearnError::WrongKind { .. })
+    ));
+    assert!(matches!(
+        from_bincode(&good[..12]),
+        Err(LearnError::Format { .. })
+    ));
+    assert!(matches!(
+        from_bincode(&good[..good.len() - 1]),
+        Err(LearnError::Format { .. })
+    ));
+    let mut v = good.clone();
+    v[8] = 9;
+    assert!(matches!(
+        from_bincode(&v),
+        Err(LearnError::WrongVersion { found: 9, .. })
+    ));
+    let mut v = good.clone();
+    v[12] = 7;
+    assert!(matches!(
+        from_bincode(&v),
+        Err(LearnError::WrongKind { .. })
+    ));
+    let mut v = good.clone();
+    v.push(0);
+    assert!(matches!(from_bincode(&v), Err(LearnError::Format { .. })));
+    let mut v = good.clone();
+    v[0] = b'X';
+    assert!(matches!(
+        from_bincode(&v),
+        Err(LearnError::WrongKind { .. })
+    ));
+    assert!(matches!(
+        file_from_bytes(&[0xff, 0xfe]),
+        Err(LearnError::WrongKind { .. })
+    ));
+    let dir = tempfile::tempdir().unwrap();
+    assert!(matches!(
+        load_model(dir.path().join("missing.bin")),
+        Err(LearnError::Io { .. })
+    ));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    #[test]
+    fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512), magic in any::<bool>()) {
+        let mut b = bytes;
+        if magic {
+            let mut v = b"SLDSMDL\0\x01\0\0\0\x01\0\0\0".to_vec();
+            v.extend_from_slice(&b);
+            b = v;
+        }
+        let _ = file_from_bytes(&b);
+        let _ = file_from_bincode(&b);
+    }
+
+    #[test]
+    fn truncations_fail_and_flips_never_panic(cut in 0usize..10_000, flip in 0usize..10_000, bit in 0u8..8) {
+        let m = model(9, 2, 2, 2, 2);
+        let bin = file_to_bincode(&ModelFile { model: m.clone(), blocks: None }).unwrap();
+        let json = to_json_string(&m).unwrap();
+        let c = cut % bin.len();
+        prop_assert!(file_from_bincode(&bin[..c]).is_err());
+        let c = cut % json.len();
+        prop_assert!(from_json_str(&json[..c]).is_err());
+        let mut v = bin.clone();
+        let i = flip % v.len();
+        v[i] ^= 1 << bit;
+        let _ = file_from_bincode(&v);
+        let mut j = json.into_bytes();
+        let i = flip % j.len();
+        j[i] ^= 1 << bit;
+        let _ = file_from_bytes(&j);
+    }
+}
