@@ -191,7 +191,7 @@ fn predict_impl<const K: usize>(
 /// Update with all `mo` rows of `y` observed.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn update_impl<const K: usize>(
+fn update_impl<const K: usize, const L: usize>(
     mp: &[f64],
     pp: &[f64],
     y: &[f64],
@@ -204,6 +204,8 @@ fn update_impl<const K: usize>(
     p_out: &mut [f64],
     sc: &mut Scratch,
 ) -> Result<f64, GaussError> {
+    let n = if K == 0 { n } else { K };
+    let mo = if L == 0 { mo } else { L };
     let Scratch {
         u, ct, s, ls, e, ..
     } = sc;
@@ -453,9 +455,33 @@ multiversion!(
         mp: &mut [f64], pp: &mut [f64], sc: &mut Scratch) -> (); n = n
 );
 
+/// `update_impl` with the observation dimension fixed to the state
+/// dimension when they are equal (the common square case), else dynamic.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn update_sq<const K: usize>(
+    mp: &[f64],
+    pp: &[f64],
+    y: &[f64],
+    c: &[f64],
+    d: &[f64],
+    r: &[f64],
+    n: usize,
+    mo: usize,
+    m_out: &mut [f64],
+    p_out: &mut [f64],
+    sc: &mut Scratch,
+) -> Result<f64, GaussError> {
+    if K != 0 && mo == K {
+        update_impl::<K, K>(mp, pp, y, c, d, r, n, mo, m_out, p_out, sc)
+    } else {
+        update_impl::<K, 0>(mp, pp, y, c, d, r, n, mo, m_out, p_out, sc)
+    }
+}
+
 multiversion!(
     /// Fully observed update on row-major slices.
-    fn update_core / update_generic / update_avx2 => update_impl(
+    fn update_core / update_generic / update_avx2 => update_sq(
         mp: &[f64], pp: &[f64], y: &[f64], c: &[f64], d: &[f64], r: &[f64], n: usize, mo: usize,
         m_out: &mut [f64], p_out: &mut [f64], sc: &mut Scratch) -> Result<f64, GaussError>; n = n
 );

@@ -96,7 +96,14 @@ fn check(model: &Lgssm, y: &Array2<f64>) {
 
 #[test]
 fn dense_oracle_fully_observed() {
-    for (seed, n, m, t) in [(1, 2, 3, 6), (2, 3, 2, 5), (3, 1, 1, 7), (4, 4, 4, 4), (5, 8, 8, 3), (6, 17, 3, 3)] {
+    for (seed, n, m, t) in [
+        (1, 2, 3, 6),
+        (2, 3, 2, 5),
+        (3, 1, 1, 7),
+        (4, 4, 4, 4),
+        (5, 8, 8, 3),
+        (6, 17, 3, 3),
+    ] {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let model = rand_model(&mut rng, n, m);
         let (_, y) = model.sample(t, &mut rng).unwrap();
