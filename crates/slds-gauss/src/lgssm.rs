@@ -691,7 +691,8 @@ impl<'a> StreamingFilter<'a> {
     /// increment `log p(y_t | y_{0:t-1})`. Errors: `ShapeMismatch` /
     /// `NonFinite` (infinite) for `y`, `InvalidLength` past the end of a
     /// time-varying model, `InnovationNotPositiveDefinite { step: Some(t) }`.
-    /// On error the filter state is unchanged.
+    /// On error the filtered moments, the step count and the log-likelihood
+    /// are unchanged (so the step can be retried).
     pub fn push(&mut self, y: ArrayView1<f64>) -> Result<f64, GaussError> {
         let n = self.model.state_dim();
         let mdim = self.model.obs_dim();
