@@ -72,6 +72,15 @@ pub enum FigureError {
         /// What is degenerate.
         reason: String,
     },
+    /// The SLDS layer rejected a model or a tracking step (`track`).
+    #[error("{context}: {source}")]
+    Infer {
+        /// What was being done.
+        context: String,
+        /// The underlying error.
+        #[source]
+        source: slds_infer::InferError,
+    },
     /// Rendering failed.
     #[error("render to {path} failed: {reason}")]
     Render {

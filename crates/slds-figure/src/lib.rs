@@ -11,7 +11,9 @@
 //! - [`dataset`]: the `labels.tsv` loader, [`Dataset`];
 //! - [`synthetic`]: a seeded walk/jog corpus of simulated people;
 //! - [`render`]: stick figures, Fig. 2(f)-style superimposed frames, line
-//!   plots and label strips, to SVG or PNG.
+//!   plots and label strips, to SVG or PNG;
+//! - [`track`]: rendered image sequences, template registration and the §5
+//!   tracking experiment (constant-velocity EKF vs SLDS multi-hypothesis).
 //!
 //! ```
 //! use slds_figure::{synthetic_corpus, SyntheticConfig, PlanarFigure, MotionLabel};
@@ -37,6 +39,7 @@ pub mod mocap;
 pub mod render;
 pub mod resample;
 pub mod synthetic;
+pub mod track;
 
 pub use dataset::{
     load_dataset, load_sequence, parse_labels, Dataset, LabelRow, LoadConfig, LoadOptions,

@@ -1,0 +1,35 @@
+//! Figure tracking with an SLDS multi-hypothesis predictor (paper §5).
+//!
+//! - [`scene`]: grayscale image sequences of the textured 8-DOF figure moving
+//!   as a recorded motion does, over a cluttered background, with pixel noise
+//!   and self-occlusion (camera pans with the root; see the module docs);
+//! - [`measure`]: per-link templates from the first frame, local rigid
+//!   Lucas–Kanade registration from a predicted pose → 24 link-endpoint
+//!   measurements, and the measurement model through the planar forward
+//!   kinematics and its Jacobian;
+//! - [`trackers`]: the constant-velocity EKF and the SLDS tracker (each of the
+//!   `S²` predicted hypotheses of the approximate Viterbi step starts its own
+//!   search and EKF update; the best `S` are kept by Eq. 2);
+//! - [`experiment`]: [`run_tracking`], loss frames and the figures.
+//!
+//! ```no_run
+//! use slds_figure::track::{run_tracking, StateMap, TrackConfig};
+//! # fn demo(held_out: &[slds_figure::MotionSequence], model: &slds_infer::SldsModel, map: &StateMap) -> slds_figure::Result<()> {
+//! let report = run_tracking(held_out, model, map, &TrackConfig::default())?;
+//! println!("{}", report.table());
+//! # Ok(()) }
+//! ```
+
+pub mod experiment;
+mod linalg;
+pub mod measure;
+pub mod scene;
+pub mod trackers;
+
+pub use experiment::{
+    endpoint_error, plot_tracking_errors, render_track_frames, run_tracking, save_tracked_frames,
+    tracked_frames_png, SequenceTrack, TrackConfig, TrackReport, TrackerRun,
+};
+pub use measure::{register, Frame, MeasureConfig, Registration, Templates, N_MEAS};
+pub use scene::{render_frame, render_sequence, Camera, Image, SceneConfig, LINKS, N_LINKS};
+pub use trackers::{track_cv, track_slds, CvConfig, SldsTrack, StateMap, TrackInit};
