@@ -418,6 +418,40 @@ pub fn fit(
     })
 }
 
+/// The result of one [`em_iteration`].
+#[derive(Clone, Debug)]
+pub struct EmStep {
+    /// The model after the M-step.
+    pub model: SldsModel,
+    /// The engine's summed objective for the model *before* the M-step.
+    pub objective: f64,
+    /// What the objective is.
+    pub objective_kind: ObjectiveKind,
+    /// Largest absolute parameter change of the M-step.
+    pub param_change: f64,
+    /// Regimes whose parameters were kept for lack of weight.
+    pub kept: Vec<Kept>,
+}
+
+/// One EM iteration (parallel E-step on every sequence, then the M-step), without
+/// convergence logic, progress or checkpoints. [`fit`] is a loop over this.
+pub fn em_iteration(
+    model: &SldsModel,
+    sequences: &[ArrayView2<f64>],
+    cfg: &EmConfigChecked,
+) -> Result<EmStep, LearnError> {
+    check_inputs(model, sequences, cfg)?;
+    let (posts, objective, objective_kind) = e_step(&cfg.inner().engine, model, sequences, 1)?;
+    let (model, param_change, kept) = m_step(model, sequences, &posts, cfg)?;
+    Ok(EmStep {
+        model,
+        objective,
+        objective_kind,
+        param_change,
+        kept,
+    })
+}
+
 fn kind_name(k: ObjectiveKind) -> &'static str {
     match k {
         ObjectiveKind::LogLikelihood => "log p(Y)",

@@ -46,7 +46,8 @@ mod mstep;
 pub mod persist;
 
 pub use em::{
-    fit, resume, EmConfig, EmConfigChecked, FitResult, FixedParams, IterRecord, Progress,
+    em_iteration, fit, resume, EmConfig, EmConfigChecked, EmStep, FitResult, FixedParams,
+    IterRecord, Progress,
 };
 pub use error::LearnError;
 pub use init::{fit_with_restarts, init_from_hmm, InitConfig, InitReport, RestartResult};

@@ -459,3 +459,20 @@ fn missing_observations_are_handled() {
     assert!(res.trace.iter().all(|r| r.objective.is_finite()));
     res.model.validate().unwrap();
 }
+
+#[test]
+fn one_iteration_equals_fit_with_one_m_step() {
+    let mut rng = ChaCha8Rng::seed_from_u64(120);
+    let truth = random_model(&mut rng, 2, 2, 2, 2, 2.0);
+    let data = samples(&truth, 3, 30, 121);
+    let start = perturbed(&truth, 122);
+    let cfg = EmConfig::paper(engine("viterbi"))
+        .max_iter(1)
+        .check()
+        .unwrap();
+    let step = slds_learn::em_iteration(&start, &views(&data), &cfg).unwrap();
+    let res = fit(start, &views(&data), &cfg).unwrap();
+    assert_eq!(dto(&step.model), dto(&res.model));
+    assert_eq!(step.objective, res.trace[0].objective);
+    assert_eq!(step.param_change, res.trace[1].param_change);
+}
