@@ -9,3 +9,5 @@ pub use slds_learn as learn;
 pub use slds_markov as markov;
 
 pub mod io;
+
+pub mod fixtures;

@@ -1,0 +1,125 @@
+//! Helpers shared by the commands: model and sequence loading with file-naming
+//! errors, engine selection, atomic output.
+
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Result};
+use ndarray::{Array2, Array3};
+use slds::infer::{AnyEngine, EngineKind, SldsModel, VariationalConfig};
+use slds::learn::persist::{self, ModelFile};
+use slds::learn::LearnError;
+
+/// Loads and validates a model file (JSON or bincode, recognised by content).
+pub fn load_model_file(path: &Path) -> Result<ModelFile> {
+    persist::load_model_file(path).map_err(|e| match e {
+        LearnError::Io { source, .. } => anyhow!("{}: cannot read model: {source}", path.display()),
+        other => anyhow!("{}: {other}", path.display()),
+    })
+}
+
+/// Saves a model file atomically: JSON for `.json`, bincode otherwise.
+pub fn save_model_file(path: &Path, file: &ModelFile) -> Result<()> {
+    persist::save_model_file(path, file).map_err(|e| match e {
+        LearnError::Io { source, .. } => {
+            anyhow!("{}: cannot write model: {source}", path.display())
+        }
+        other => anyhow!("{}: {other}", path.display()),
+    })
+}
+
+/// Reads a sequence and checks its width against the model (`model_path` names it).
+pub fn read_sequence_for(path: &Path, model: &SldsModel, model_path: &Path) -> Result<Array2<f64>> {
+    let y = slds::io::read_sequence(path)?;
+    if y.ncols() != model.obs_dim() {
+        bail!(
+            "{}: {} columns per row, but model {} has observation dimension {} (expected {} columns)",
+            path.display(),
+            y.ncols(),
+            model_path.display(),
+            model.obs_dim(),
+            model.obs_dim()
+        );
+    }
+    Ok(y)
+}
+
+/// Writes bytes atomically (temporary file in the same directory, then rename).
+pub fn write_output(path: &Path, bytes: &[u8]) -> Result<()> {
+    slds::io::write_atomic(path, bytes)?;
+    Ok(())
+}
+
+/// Engine names accepted on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum EngineArg {
+    /// Kalman smoother (one-regime models only; the exact engine with S = 1).
+    Kalman,
+    /// Exact enumeration of all S^T switching paths (small problems only).
+    Exact,
+    /// Approximate Viterbi (slds-math §4).
+    Viterbi,
+    /// GPB1 / IMM filter (filtered marginals only).
+    Gpb1,
+    /// GPB2 filter + Kim smoother (slds-math §5).
+    Gpb2,
+    /// Structured variational inference (slds-math §6).
+    Variational,
+}
+
+impl EngineArg {
+    /// The name written to outputs.
+    pub fn name(self) -> &'static str {
+        match self {
+            EngineArg::Kalman => "kalman",
+            EngineArg::Exact => "exact",
+            EngineArg::Viterbi => "viterbi",
+            EngineArg::Gpb1 => "gpb1",
+            EngineArg::Gpb2 => "gpb2",
+            EngineArg::Variational => "variational",
+        }
+    }
+
+    /// The library engine for `model` (`max_sweeps` for the variational engine).
+    pub fn engine(self, model: &SldsModel, max_sweeps: Option<usize>) -> Result<AnyEngine> {
+        let kind = match self {
+            EngineArg::Kalman => {
+                if model.num_regimes() != 1 {
+                    bail!(
+                        "--engine kalman needs a one-regime model, this one has {} regimes \
+                         (use exact, viterbi, gpb1, gpb2 or variational)",
+                        model.num_regimes()
+                    );
+                }
+                EngineKind::Exact
+            }
+            EngineArg::Exact => EngineKind::Exact,
+            EngineArg::Viterbi => EngineKind::Viterbi,
+            EngineArg::Gpb1 => EngineKind::Gpb1,
+            EngineArg::Gpb2 => EngineKind::Gpb2,
+            EngineArg::Variational => EngineKind::Variational,
+        };
+        if let (EngineKind::Variational, Some(n)) = (kind, max_sweeps) {
+            let cfg = VariationalConfig::builder()
+                .max_sweeps(n)
+                .check()
+                .map_err(|e| anyhow!("--max-sweeps: {e}"))?;
+            return Ok(AnyEngine::Variational(cfg));
+        }
+        Ok(AnyEngine::default_for(kind))
+    }
+}
+
+/// Rows of a 2-D array as nested vectors (for JSON).
+pub fn rows(a: &Array2<f64>) -> Vec<Vec<f64>> {
+    a.rows().into_iter().map(|r| r.to_vec()).collect()
+}
+
+/// A 3-D array as nested vectors (for JSON).
+pub fn rows3(a: &Array3<f64>) -> Vec<Vec<Vec<f64>>> {
+    a.outer_iter().map(|m| rows(&m.to_owned())).collect()
+}
+
+/// Channel-style header `prefix0, prefix1, …`.
+pub fn header(prefix: &str, n: usize) -> Vec<String> {
+    (0..n).map(|k| format!("{prefix}{k}")).collect()
+}

@@ -1,0 +1,199 @@
+//! `slds fit`.
+
+use std::path::PathBuf;
+
+use anyhow::{anyhow, bail, Result};
+use ndarray::{Array2, ArrayView2};
+use slds::learn::persist::ModelFile;
+use slds::learn::{
+    fit, fit_with_restarts, init_from_hmm, EmConfig, FixedParams, InitConfig, Progress,
+};
+
+use super::common::{self, EngineArg};
+
+/// Learn a model from one or more sequence files.
+#[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Example:\n  slds fit walk1.csv walk2.csv --regimes 4 --order 2 --engine gpb2 \
+--iters 30 --restarts 4 --seed 1 --out walk.json\n\n\
+Initialisation as in the paper: a Gaussian-output HMM (k-means++ seeded) labels the frames, \
+then least squares per regime gives A_i, b_i, Q_i (state = observation, C = I, N = M). EM then \
+refines the parameters with the chosen E-step engine. --fix names parameter groups held \
+fixed: a, b, q, z, pi0, init, c, d, r (default c,d: the state is the observation; `none` \
+learns everything). A progress bar is drawn when stderr is a terminal."
+)]
+pub struct FitArgs {
+    /// Training sequences (CSV or NPY, T × M each; same M).
+    #[arg(required = true)]
+    pub sequences: Vec<PathBuf>,
+    /// Number of regimes S.
+    #[arg(long, short = 'S', default_value_t = 2)]
+    pub regimes: usize,
+    /// Autoregressive order p.
+    #[arg(long, default_value_t = 1)]
+    pub order: usize,
+    /// E-step engine (kalman = exact with S = 1; not gpb1, which only filters).
+    #[arg(long, value_enum, default_value = "gpb2")]
+    pub engine: EngineArg,
+    /// Parameter groups held fixed, comma separated (a,b,q,z,pi0,init,c,d,r or none).
+    #[arg(long, value_delimiter = ',', default_value = "c,d")]
+    pub fix: Vec<String>,
+    /// Maximum EM iterations.
+    #[arg(long, default_value_t = 50)]
+    pub iters: usize,
+    /// Relative change of the objective at which EM stops.
+    #[arg(long, default_value_t = 1e-6)]
+    pub tol: f64,
+    /// Seed of the HMM initialisation (restart seeds derive from it).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Number of seeded restarts (in parallel); the best final objective is kept.
+    #[arg(long, default_value_t = 1)]
+    pub restarts: usize,
+    /// Maximum sweeps of the variational engine.
+    #[arg(long)]
+    pub max_sweeps: Option<usize>,
+    /// Ridge added to the regression normal equations (except the bias).
+    #[arg(long, default_value_t = 0.0)]
+    pub ridge: f64,
+    /// Eigenvalue floor of the estimated covariances.
+    #[arg(long, default_value_t = 1e-6)]
+    pub cov_floor: f64,
+    /// Never draw a progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Output model file (`.json` = JSON, else bincode).
+    #[arg(long, short)]
+    pub out: PathBuf,
+}
+
+fn parse_fixed(names: &[String]) -> Result<FixedParams> {
+    let mut f = FixedParams::default();
+    for n in names {
+        match n.trim().to_ascii_lowercase().as_str() {
+            "" | "none" => {}
+            "a" => f.a = true,
+            "b" => f.b = true,
+            "q" => f.q = true,
+            "z" => f.z = true,
+            "pi0" => f.pi0 = true,
+            "init" => f.init = true,
+            "c" => f.c = true,
+            "d" => f.d = true,
+            "r" => f.r = true,
+            other => bail!(
+                "--fix: unknown parameter group {other:?} (expected a, b, q, z, pi0, init, c, d, r or none)"
+            ),
+        }
+    }
+    Ok(f)
+}
+
+/// `slds fit`.
+pub fn run(a: FitArgs) -> Result<()> {
+    if a.regimes == 0 {
+        bail!("--regimes must be at least 1");
+    }
+    if a.order == 0 {
+        bail!("--order must be at least 1");
+    }
+    if a.restarts == 0 {
+        bail!("--restarts must be at least 1");
+    }
+    let fixed = parse_fixed(&a.fix)?;
+    let engine = match a.engine {
+        EngineArg::Kalman => {
+            if a.regimes != 1 {
+                bail!("--engine kalman needs --regimes 1 (got {})", a.regimes);
+            }
+            slds::infer::AnyEngine::from_name("exact")?
+        }
+        EngineArg::Gpb1 => bail!(
+            "--engine gpb1 cannot drive EM: it only filters (use gpb2, viterbi, variational or exact)"
+        ),
+        EngineArg::Variational => match a.max_sweeps {
+            Some(n) => slds::infer::AnyEngine::Variational(
+                slds::infer::VariationalConfig::builder()
+                    .max_sweeps(n)
+                    .check()
+                    .map_err(|err| anyhow!("--max-sweeps: {err}"))?,
+            ),
+            None => slds::infer::AnyEngine::from_name("variational")?,
+        },
+        other => slds::infer::AnyEngine::from_name(other.name())?,
+    };
+    let data: Vec<Array2<f64>> = a
+        .sequences
+        .iter()
+        .map(|p| slds::io::read_sequence(p))
+        .collect::<Result<_, _>>()?;
+    let m = data[0].ncols();
+    for (p, y) in a.sequences.iter().zip(&data).skip(1) {
+        if y.ncols() != m {
+            bail!(
+                "{}: {} columns per row, but {} has {m} (all training sequences must have the same width)",
+                p.display(),
+                y.ncols(),
+                a.sequences[0].display()
+            );
+        }
+    }
+    let views: Vec<ArrayView2<f64>> = data.iter().map(|y| y.view()).collect();
+    let mut init = InitConfig::new(a.regimes, a.order);
+    init.seed = a.seed;
+    init.ridge = a.ridge;
+    init.cov_floor = a.cov_floor;
+    let em = EmConfig::new(engine)
+        .max_iter(a.iters)
+        .tol(a.tol)
+        .fixed(fixed)
+        .ridge(a.ridge)
+        .cov_floor(a.cov_floor)
+        .progress(if a.quiet {
+            Progress::Never
+        } else {
+            Progress::Auto
+        })
+        .check()
+        .map_err(|e| anyhow!("fit options: {e}"))?;
+    let training = || {
+        a.sequences
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let result = if a.restarts == 1 {
+        let (model, _report) = init_from_hmm(&views, &init)
+            .map_err(|e| anyhow!("initialisation on {}: {e}", training()))?;
+        fit(model, &views, &em).map_err(|e| anyhow!("EM on {}: {e}", training()))?
+    } else {
+        fit_with_restarts(&views, &init, &em, a.restarts, a.seed)
+            .map_err(|e| anyhow!("EM on {}: {e}", training()))?
+            .best
+    };
+    common::save_model_file(
+        &a.out,
+        &ModelFile {
+            model: result.model.clone(),
+            blocks: None,
+        },
+    )?;
+    let last = result.trace.last();
+    eprintln!(
+        "slds: {} EM iterations ({}), final {} {:.6} -> {}",
+        result.iterations,
+        if result.converged {
+            "converged"
+        } else {
+            "iteration cap"
+        },
+        last.map_or("objective".to_string(), |r| format!(
+            "{:?}",
+            r.objective_kind
+        )),
+        result.final_objective(),
+        a.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,836 @@
+//! End-to-end tests of the `slds` binary on small fixtures.
+
+use std::path::{Path, PathBuf};
+
+use assert_cmd::Command;
+use serde_json::Value;
+
+fn slds() -> Command {
+    Command::cargo_bin("slds").expect("binary built")
+}
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/cli")
+        .join(name)
+}
+
+fn mocap(rel: &str) -> PathBuf {
+    Path::new("/work/shared/mocap/cmu").join(rel)
+}
+
+/// Runs and expects success; returns stdout.
+fn ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "command failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Runs and expects the documented failure: exit status 2, exactly one line on
+/// stderr containing every `needle`, and no file at `out`.
+fn fails(cmd: &mut Command, needles: &[&str], out: Option<&Path>) -> String {
+    let o = cmd.output().unwrap();
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err:?}");
+    assert!(err.starts_with("slds: error: "), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "{err:?} does not mention {n:?}");
+    }
+    if let Some(p) = out {
+        assert!(!p.exists(), "{} left behind", p.display());
+        // nor a temporary file next to it
+        let dir = p.parent().unwrap();
+        for e in std::fs::read_dir(dir).unwrap() {
+            let name = e.unwrap().file_name().to_string_lossy().into_owned();
+            assert!(!name.contains(".tmp"), "temporary file {name} left behind");
+        }
+    }
+    err
+}
+
+fn read_csv(p: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(p).unwrap();
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows = lines
+        .map(|l| l.split(',').map(|f| f.parse().unwrap()).collect())
+        .collect();
+    (header, rows)
+}
+
+fn json_matrix(v: &Value) -> Vec<Vec<f64>> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            r.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect()
+        })
+        .collect()
+}
+
+fn states(p: &Path) -> Vec<usize> {
+    read_csv(p).1.iter().map(|r| r[0] as usize).collect()
+}
+
+/// Fraction of frames where `a` equals `b` after the best relabelling of `a`
+/// (all permutations of `s` labels).
+fn best_relabelled_accuracy(a: &[usize], b: &[usize], s: usize) -> f64 {
+    fn perms(s: usize) -> Vec<Vec<usize>> {
+        if s == 1 {
+            return vec![vec![0]];
+        }
+        let mut out = Vec::new();
+        for p in perms(s - 1) {
+            for k in 0..s {
+                let mut q = p.clone();
+                q.insert(k, s - 1);
+                out.push(q);
+            }
+        }
+        out
+    }
+    perms(s)
+        .iter()
+        .map(|p| a.iter().zip(b).filter(|(x, y)| p[**x] == **y).count() as f64 / a.len() as f64)
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn every_command_has_help_with_an_example() {
+    for cmd in [
+        "fit", "infer", "sample", "segment", "compose", "convert", "info",
+    ] {
+        let out = ok(slds().args([cmd, "--help"]));
+        assert!(out.contains("Example"), "{cmd} --help has no example");
+    }
+    assert!(ok(slds().arg("--help")).contains("Example"));
+}
+
+#[test]
+fn info_describes_the_fixture_model() {
+    let out = ok(slds().arg("info").arg(fixture("two_regime.json")));
+    assert!(out.contains("regimes (S):       2"), "{out}");
+    assert!(out.contains("order (p):         1"), "{out}");
+    let v: Value = serde_json::from_str(&ok(slds()
+        .arg("info")
+        .arg(fixture("two_regime.json"))
+        .arg("--json")))
+    .unwrap();
+    // Regime 0: 0.9 × rotation (eigenvalues 0.9 e^{±0.2i}); regime 1: 0.6 I.
+    let rho: Vec<f64> = v["spectral_radius"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!(
+        (rho[0] - 0.9).abs() < 1e-12 && (rho[1] - 0.6).abs() < 1e-12,
+        "{rho:?}"
+    );
+    // Symmetric sticky chain: stationary (1/2, 1/2), mean duration 20.
+    let st = v["stationary"].as_array().unwrap();
+    assert!((st[0].as_f64().unwrap() - 0.5).abs() < 1e-12);
+    let dur = v["expected_duration"][0].as_f64().unwrap();
+    assert!((dur - 20.0).abs() < 1e-9);
+    assert!(v["blocks"].is_null());
+}
+
+#[test]
+fn schema_example_loads() {
+    let v: Value = serde_json::from_str(&ok(slds()
+        .arg("info")
+        .arg(fixture("schema_example.json"))
+        .arg("--json")))
+    .unwrap();
+    assert_eq!(v["regimes"], 2);
+    assert_eq!(v["order"], 2);
+    assert_eq!(v["stacked_dim"], 2);
+    assert_eq!(v["shared_emission"], false);
+    // Stationary distribution of [[0.9, 0.1], [0.2, 0.8]] is (2/3, 1/3).
+    assert!((v["stationary"][0].as_f64().unwrap() - 2.0 / 3.0).abs() < 1e-12);
+    // Regime 0: x_t = 1.5 x_{t-1} − 0.6 x_{t-2}: roots of z² − 1.5 z + 0.6, |z| = √0.6.
+    assert!((v["spectral_radius"][0].as_f64().unwrap() - 0.6f64.sqrt()).abs() < 1e-12);
+    assert_eq!(v["blocks"][1]["name"], "fast");
+    // And the schema example can be used.
+    let dir = tempfile::tempdir().unwrap();
+    let y = dir.path().join("y.csv");
+    ok(slds()
+        .arg("sample")
+        .arg(fixture("schema_example.json"))
+        .args(["-T", "15", "--out"])
+        .arg(&y));
+    ok(slds()
+        .arg("infer")
+        .arg(fixture("schema_example.json"))
+        .arg(&y)
+        .args(["--engine", "exact"]));
+}
+
+#[test]
+fn sample_is_seeded_and_writes_y_s_x() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |tag: &str, seed: &str| {
+        let y = dir.path().join(format!("y{tag}.csv"));
+        let s = dir.path().join(format!("s{tag}.csv"));
+        let x = dir.path().join(format!("x{tag}.csv"));
+        ok(slds()
+            .arg("sample")
+            .arg(fixture("two_regime.json"))
+            .args(["-T", "50", "--seed", seed, "--out"])
+            .arg(&y)
+            .arg("--states")
+            .arg(&s)
+            .arg("--x")
+            .arg(&x));
+        (y, s, x)
+    };
+    let (y1, s1, x1) = run("a", "3");
+    let (y2, _, _) = run("b", "3");
+    let (y3, _, _) = run("c", "4");
+    assert_eq!(std::fs::read(&y1).unwrap(), std::fs::read(&y2).unwrap());
+    assert_ne!(std::fs::read(&y1).unwrap(), std::fs::read(&y3).unwrap());
+    let (h, rows) = read_csv(&y1);
+    assert_eq!(h, ["y0", "y1"]);
+    assert_eq!(rows.len(), 50);
+    assert!(rows.iter().all(|r| r.len() == 2));
+    let s = states(&s1);
+    assert_eq!(s.len(), 50);
+    assert!(s.iter().all(|&k| k < 2));
+    // C = I, R = 0.001 I: y is x plus small noise.
+    let (hx, xs) = read_csv(&x1);
+    assert_eq!(hx, ["x0", "x1"]);
+    for (a, b) in rows.iter().zip(&xs) {
+        for k in 0..2 {
+            assert!((a[k] - b[k]).abs() < 0.2, "{a:?} vs {b:?}");
+        }
+    }
+    // The same draw as the library's sampler with the same seed.
+    use rand::SeedableRng;
+    let model = slds::fixtures::two_regime_model();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let lib = model.sample(50, &mut rng);
+    assert_eq!(lib.s, s);
+    for t in 0..50 {
+        assert_eq!(lib.y[[t, 0]], rows[t][0]);
+        assert_eq!(lib.y[[t, 1]], rows[t][1]);
+    }
+}
+
+/// The CLI's posterior equals the library's (same engine, same data).
+#[test]
+fn infer_every_engine_matches_the_library() {
+    use slds::infer::{AnyEngine, Engine};
+    let dir = tempfile::tempdir().unwrap();
+    let y = dir.path().join("y.csv");
+    // Short, so that the exact engine (2^12 paths) runs.
+    ok(slds()
+        .arg("sample")
+        .arg(fixture("two_regime.json"))
+        .args(["-T", "12", "--seed", "9", "--out"])
+        .arg(&y));
+    let model = slds::fixtures::two_regime_model();
+    let data = slds::io::read_sequence(&y).unwrap();
+    for (engine, kind, has_path) in [
+        ("exact", "log_likelihood", true),
+        ("viterbi", "viterbi_log_score", true),
+        ("gpb1", "approx_log_likelihood", false),
+        ("gpb2", "approx_log_likelihood", false),
+        ("variational", "elbo", false),
+    ] {
+        let out = dir.path().join(format!("{engine}.json"));
+        ok(slds()
+            .arg("infer")
+            .arg(fixture("two_regime.json"))
+            .arg(&y)
+            .args(["--engine", engine, "--cov", "--out"])
+            .arg(&out));
+        let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        let lib = AnyEngine::from_name(engine)
+            .unwrap()
+            .infer(&model, data.view())
+            .unwrap();
+        assert_eq!(v["engine"], engine);
+        assert_eq!(v["objective_kind"], kind, "{engine}");
+        let obj = v["objective"].as_f64().unwrap();
+        assert!((obj - lib.objective).abs() <= 1e-12 * lib.objective.abs().max(1.0));
+        let w = json_matrix(&v["switch_marginals"]);
+        assert_eq!((w.len(), w[0].len()), (12, 2));
+        for t in 0..12 {
+            assert!((w[t].iter().sum::<f64>() - 1.0).abs() < 1e-9);
+            for i in 0..2 {
+                assert_eq!(w[t][i], lib.switch_marginals[[t, i]]);
+            }
+        }
+        let m = json_matrix(&v["state_mean"]);
+        assert_eq!((m.len(), m[0].len()), (12, 2));
+        assert_eq!(m[5][1], lib.state_mean[[5, 1]]);
+        let cov = v["state_cov"].as_array().unwrap();
+        assert_eq!(cov.len(), 12);
+        assert_eq!(json_matrix(&cov[3])[0][1], lib.state_cov[[3, 0, 1]]);
+        assert_eq!(v["map_path"].is_array(), has_path, "{engine}");
+        assert_eq!(v["iterations"].is_number(), engine == "variational");
+        assert!(v["seconds"].as_f64().unwrap() >= 0.0);
+    }
+}
+
+#[test]
+fn kalman_on_one_regime_model_and_not_on_two() {
+    let dir = tempfile::tempdir().unwrap();
+    let y = dir.path().join("y.csv");
+    ok(slds()
+        .arg("sample")
+        .arg(fixture("one_regime.json"))
+        .args(["-T", "30", "--out"])
+        .arg(&y));
+    let v: Value = serde_json::from_str(&ok(slds()
+        .arg("infer")
+        .arg(fixture("one_regime.json"))
+        .arg(&y)
+        .args(["--engine", "kalman"])))
+    .unwrap();
+    assert_eq!(v["engine"], "kalman");
+    assert_eq!(v["objective_kind"], "log_likelihood");
+    assert!(v.get("state_cov").is_none());
+    // Oracle: the dense joint Gaussian of y_{0:T-1} (one regime = an LGSSM).
+    let model = slds::fixtures::one_regime_model();
+    let data = slds::io::read_sequence(&y).unwrap();
+    let ll = dense_lgssm_loglik(&model, &data);
+    let obj = v["objective"].as_f64().unwrap();
+    assert!((obj - ll).abs() < 1e-8 * ll.abs(), "{obj} vs dense {ll}");
+    let out = dir.path().join("p.json");
+    fails(
+        slds()
+            .arg("infer")
+            .arg(fixture("two_regime.json"))
+            .arg(&y)
+            .args(["--engine", "kalman", "--out"])
+            .arg(&out),
+        &["kalman", "one-regime"],
+        Some(&out),
+    );
+}
+
+/// log N(vec(Y); mean, Σ) of a one-regime, order-1 model by forming the joint
+/// covariance of all observations and a dense Cholesky.
+fn dense_lgssm_loglik(m: &slds::infer::SldsModel, y: &ndarray::Array2<f64>) -> f64 {
+    use ndarray::{Array1, Array2};
+    let (t, n, k) = (y.nrows(), m.state_dim(), m.obs_dim());
+    let d = &m.dynamics[0];
+    let e = m.emission.get(0);
+    // x moments
+    let mut mx: Vec<Array1<f64>> = vec![m.initial[0].mean.clone()];
+    let mut cov = vec![vec![Array2::<f64>::zeros((n, n)); t]; t];
+    cov[0][0] = m.initial[0].cov.clone();
+    for s in 1..t {
+        mx.push(d.a.dot(&mx[s - 1]) + &d.b);
+        cov[s][s] = d.a.dot(&cov[s - 1][s - 1]).dot(&d.a.t()) + &d.q;
+    }
+    for s in 0..t {
+        for u in s + 1..t {
+            cov[u][s] = d.a.dot(&cov[u - 1][s]);
+            cov[s][u] = cov[u][s].t().to_owned();
+        }
+    }
+    let dim = t * k;
+    let mut big = Array2::<f64>::zeros((dim, dim));
+    let mut mean = Array1::<f64>::zeros(dim);
+    for s in 0..t {
+        let ms = e.c.dot(&mx[s]) + &e.d;
+        mean.slice_mut(ndarray::s![s * k..(s + 1) * k]).assign(&ms);
+        for u in 0..t {
+            let mut blk = e.c.dot(&cov[s][u]).dot(&e.c.t());
+            if s == u {
+                blk += &e.r;
+            }
+            big.slice_mut(ndarray::s![s * k..(s + 1) * k, u * k..(u + 1) * k])
+                .assign(&blk);
+        }
+    }
+    // Cholesky
+    let mut l = Array2::<f64>::zeros((dim, dim));
+    for i in 0..dim {
+        for j in 0..=i {
+            let mut sum = big[[i, j]];
+            for q in 0..j {
+                sum -= l[[i, q]] * l[[j, q]];
+            }
+            if i == j {
+                l[[i, i]] = sum.sqrt();
+            } else {
+                l[[i, j]] = sum / l[[j, j]];
+            }
+        }
+    }
+    let r: Vec<f64> = (0..dim).map(|i| y[[i / k, i % k]] - mean[i]).collect();
+    let mut z = vec![0.0; dim];
+    for i in 0..dim {
+        let mut sum = r[i];
+        for q in 0..i {
+            sum -= l[[i, q]] * z[q];
+        }
+        z[i] = sum / l[[i, i]];
+    }
+    let logdet: f64 = (0..dim).map(|i| l[[i, i]].ln()).sum::<f64>() * 2.0;
+    -0.5 * (z.iter().map(|v| v * v).sum::<f64>()
+        + logdet
+        + dim as f64 * (2.0 * std::f64::consts::PI).ln())
+}
+
+#[test]
+fn sample_fit_infer_round_trip_recovers_the_regimes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut seqs = Vec::new();
+    let mut truth = Vec::new();
+    for k in 0..2 {
+        let y = dir.path().join(format!("y{k}.csv"));
+        let s = dir.path().join(format!("s{k}.csv"));
+        ok(slds()
+            .arg("sample")
+            .arg(fixture("two_regime.json"))
+            .args(["-T", "300", "--seed", &(100 + k).to_string(), "--out"])
+            .arg(&y)
+            .arg("--states")
+            .arg(&s));
+        seqs.push(y);
+        truth.push(s);
+    }
+    let model = dir.path().join("fitted.json");
+    ok(slds()
+        .arg("fit")
+        .args(&seqs)
+        .args([
+            "--regimes",
+            "2",
+            "--iters",
+            "10",
+            "--seed",
+            "1",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&model));
+    let info: Value =
+        serde_json::from_str(&ok(slds().arg("info").arg(&model).arg("--json"))).unwrap();
+    assert_eq!(info["regimes"], 2);
+    for engine in ["viterbi", "gpb2"] {
+        for (y, s) in seqs.iter().zip(&truth) {
+            let v: Value = serde_json::from_str(&ok(slds()
+                .arg("infer")
+                .arg(&model)
+                .arg(y)
+                .args(["--engine", engine])))
+            .unwrap();
+            let labels: Vec<usize> = match v["map_path"].as_array() {
+                Some(p) => p.iter().map(|x| x.as_u64().unwrap() as usize).collect(),
+                None => json_matrix(&v["switch_marginals"])
+                    .iter()
+                    .map(|r| if r[1] > r[0] { 1 } else { 0 })
+                    .collect(),
+            };
+            let acc = best_relabelled_accuracy(&labels, &states(s), 2);
+            assert!(acc >= 0.9, "{engine}: accuracy {acc}");
+        }
+    }
+}
+
+#[test]
+fn fit_with_restarts_writes_bincode_and_npy_input_works() {
+    use ndarray_npy::WriteNpyExt;
+    let dir = tempfile::tempdir().unwrap();
+    let y = slds::io::read_sequence(&fixture("two_regime.csv")).unwrap();
+    let npy = dir.path().join("y.npy");
+    let mut buf = Vec::new();
+    y.write_npy(&mut buf).unwrap();
+    std::fs::write(&npy, buf).unwrap();
+    let out = dir.path().join("m.bin");
+    ok(slds()
+        .arg("fit")
+        .arg(&npy)
+        .arg(fixture("two_regime.csv"))
+        .args([
+            "--regimes",
+            "2",
+            "--order",
+            "2",
+            "--iters",
+            "3",
+            "--restarts",
+            "2",
+            "--engine",
+            "viterbi",
+            "--fix",
+            "c,d,r",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&out));
+    let bytes = std::fs::read(&out).unwrap();
+    assert!(bytes.starts_with(b"SLDSMDL\0"));
+    let info: Value =
+        serde_json::from_str(&ok(slds().arg("info").arg(&out).arg("--json"))).unwrap();
+    assert_eq!(info["order"], 2);
+    assert_eq!(info["state_dim"], 2);
+    assert_eq!(info["stacked_dim"], 4);
+    // --fix r kept the initial R = r_scale · diag(var y) of the HMM initialisation,
+    // --fix c kept C = I.
+    let m = slds::learn::load_model(&out).unwrap();
+    let e = m.emission.get(0);
+    assert_eq!(e.c, ndarray::Array2::<f64>::eye(2));
+    assert_eq!(e.r[[0, 1]], 0.0);
+}
+
+#[test]
+fn segment_by_regime_and_by_composed_blocks() {
+    let dir = tempfile::tempdir().unwrap();
+    // Without blocks: one block per regime; the true model recovers the true states.
+    let out = dir.path().join("seg.csv");
+    ok(slds()
+        .arg("segment")
+        .arg(fixture("two_regime.json"))
+        .arg(fixture("two_regime.csv"))
+        .arg("--out")
+        .arg(&out));
+    let text = std::fs::read_to_string(&out).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next().unwrap(), "frame,label,p_regime0,p_regime1");
+    let truth = states(&fixture("two_regime_states.csv"));
+    let mut correct = 0;
+    let mut n = 0;
+    for (t, l) in lines.enumerate() {
+        let f: Vec<&str> = l.split(',').collect();
+        assert_eq!(f[0].parse::<usize>().unwrap(), t);
+        let lab = if f[1] == "regime1" { 1 } else { 0 };
+        correct += (lab == truth[t]) as usize;
+        n += 1;
+    }
+    assert_eq!(n, truth.len());
+    assert!(correct as f64 / n as f64 >= 0.95, "{correct}/{n}");
+
+    // Composite: two_regime ⊕ one_regime, named blocks.
+    let both = dir.path().join("both.json");
+    ok(slds()
+        .arg("compose")
+        .arg(fixture("two_regime.json"))
+        .arg(fixture("one_regime.json"))
+        .args(["--names", "switcher,lds", "--eps", "0.02", "--out"])
+        .arg(&both));
+    let info: Value =
+        serde_json::from_str(&ok(slds().arg("info").arg(&both).arg("--json"))).unwrap();
+    assert_eq!(info["regimes"], 3);
+    assert_eq!(info["blocks"][0]["name"], "switcher");
+    assert_eq!(info["blocks"][1]["offset"], 2);
+    assert_eq!(info["blocks"][1]["len"], 1);
+    assert_eq!(info["shared_emission"], false);
+    for engine in ["viterbi", "gpb2", "variational"] {
+        let seg = dir.path().join(format!("seg-{engine}.csv"));
+        ok(slds()
+            .arg("segment")
+            .arg(&both)
+            .arg(fixture("two_regime.csv"))
+            .args(["--engine", engine, "--out"])
+            .arg(&seg));
+        let text = std::fs::read_to_string(&seg).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next().unwrap(), "frame,label,p_switcher,p_lds");
+        let mut k = 0;
+        let mut switcher = 0;
+        for l in lines {
+            let f: Vec<&str> = l.split(',').collect();
+            let p: f64 = f[2].parse::<f64>().unwrap() + f[3].parse::<f64>().unwrap();
+            assert!((p - 1.0).abs() < 1e-9);
+            switcher += (f[1] == "switcher") as usize;
+            k += 1;
+        }
+        assert_eq!(k, truth.len());
+        // The data come from the switcher block: (nearly) every frame is labelled so.
+        assert!(
+            switcher as f64 >= 0.9 * k as f64,
+            "{engine}: {switcher}/{k}"
+        );
+    }
+}
+
+#[test]
+fn convert_bvh_and_amc() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run.csv");
+    ok(slds()
+        .arg("convert")
+        .arg(mocap("bvh/09_03.bvh"))
+        .args(["--fps", "30", "--out"])
+        .arg(&out));
+    let (h, rows) = read_csv(&out);
+    let want: Vec<String> = slds::figure::CHANNELS
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    assert_eq!(h, want);
+    assert!(rows.len() > 10 && rows.iter().all(|r| r.len() == 8));
+    // The same numbers as the library's data-set loader (which also drops the T-pose).
+    let opts = slds::figure::LoadConfig::default().check().unwrap();
+    let seq = slds::figure::load_sequence(
+        &mocap("bvh/09_03.bvh"),
+        None,
+        slds::figure::MotionLabel::Run,
+        "09",
+        &opts,
+    )
+    .unwrap();
+    assert_eq!(seq.n_frames(), rows.len());
+    for (t, r) in rows.iter().enumerate() {
+        for c in 0..8 {
+            assert_eq!(r[c], seq.data[[t, c]]);
+        }
+    }
+    let out2 = dir.path().join("jog.csv");
+    ok(slds()
+        .arg("convert")
+        .arg(mocap("amc/35_17.amc"))
+        .arg("--asf")
+        .arg(mocap("amc/35.asf"))
+        .args(["--fps", "0", "--out"])
+        .arg(&out2));
+    let (_, rows2) = read_csv(&out2);
+    let amc = slds::figure::mocap::read_amc(&mocap("amc/35_17.amc")).unwrap();
+    assert_eq!(rows2.len(), amc.n_frames());
+    // An AMC file without its skeleton.
+    let out3 = dir.path().join("x.csv");
+    fails(
+        slds()
+            .arg("convert")
+            .arg(mocap("amc/35_17.amc"))
+            .arg("--out")
+            .arg(&out3),
+        &["35_17.amc", "--asf"],
+        Some(&out3),
+    );
+    // A malformed BVH names the file and line.
+    let bad = dir.path().join("bad.bvh");
+    std::fs::write(&bad, "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0\n").unwrap();
+    fails(
+        slds().arg("convert").arg(&bad).arg("--out").arg(&out3),
+        &["bad.bvh", ":4"],
+        Some(&out3),
+    );
+}
+
+// ---- error paths -----------------------------------------------------------
+
+fn infer_cmd(model: &Path, seq: &Path, out: &Path) -> Command {
+    let mut c = slds();
+    c.arg("infer").arg(model).arg(seq).arg("--out").arg(out);
+    c
+}
+
+#[test]
+fn bad_sequences_are_one_line_errors_naming_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("post.json");
+    let model = fixture("two_regime.json");
+    let write = |name: &str, text: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let ragged = write("ragged.csv", "y0,y1\n1,2\n3,4\n5\n6,7\n");
+    fails(
+        &mut infer_cmd(&model, &ragged, &out),
+        &["ragged.csv", "line 4", "expected 2 fields, found 1"],
+        Some(&out),
+    );
+    let text = write("text.csv", "1,2\n3,abc\n");
+    fails(
+        &mut infer_cmd(&model, &text, &out),
+        &["text.csv", "line 2", "field 2", "abc"],
+        Some(&out),
+    );
+    let wide = write("wide.csv", "1,2,3\n4,5,6\n");
+    fails(
+        &mut infer_cmd(&model, &wide, &out),
+        &[
+            "wide.csv",
+            "3 columns",
+            "two_regime.json",
+            "observation dimension 2",
+        ],
+        Some(&out),
+    );
+    let missing = dir.path().join("nope.csv");
+    fails(
+        &mut infer_cmd(&model, &missing, &out),
+        &["nope.csv"],
+        Some(&out),
+    );
+    let npy = write("bad.npy", "not an npy file");
+    fails(&mut infer_cmd(&model, &npy, &out), &["bad.npy"], Some(&out));
+    // Missing values are fine.
+    let gaps = write("gaps.csv", "y0,y1\n1,2\n,NaN\n1.5,2.5\n");
+    ok(&mut infer_cmd(&model, &gaps, &out));
+    assert!(out.exists());
+    // fit on sequences of different widths, naming both files
+    let fitted = dir.path().join("fitted.json");
+    fails(
+        slds()
+            .arg("fit")
+            .arg(fixture("two_regime.csv"))
+            .arg(&wide)
+            .arg("--out")
+            .arg(&fitted),
+        &["wide.csv", "two_regime.csv"],
+        Some(&fitted),
+    );
+    fails(
+        slds().arg("fit").arg(&ragged).arg("--out").arg(&fitted),
+        &["ragged.csv", "line 4"],
+        Some(&fitted),
+    );
+}
+
+#[test]
+fn bad_models_are_one_line_errors_naming_file_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture("two_regime.csv");
+    let good = std::fs::read_to_string(fixture("two_regime.json")).unwrap();
+    let write = |name: &str, text: &[u8]| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let mut v: Value = serde_json::from_str(&good).unwrap();
+    // Non-stochastic transition row.
+    v["transition"][1] = serde_json::json!([0.5, 0.6]);
+    let nonstoch = write("nonstoch.json", v.to_string().as_bytes());
+    // Non-SPD covariance (symmetric, indefinite).
+    let mut v2: Value = serde_json::from_str(&good).unwrap();
+    v2["dynamics"][1]["q"] = serde_json::json!([[0.01, 0.1], [0.1, 0.01]]);
+    let nonspd = write("nonspd.json", v2.to_string().as_bytes());
+    // Header count that disagrees with the arrays.
+    let mut v3: Value = serde_json::from_str(&good).unwrap();
+    v3["regimes"] = serde_json::json!(3);
+    let counts = write("counts.json", v3.to_string().as_bytes());
+    let garbage = write("garbage.bin", b"\x00\x01\x02 definitely not a model");
+    let broken = write("broken.json", &good.as_bytes()[..good.len() / 2]);
+    let csv_as_model = fixture("two_regime.csv");
+    // A truncated bincode model.
+    let bin = dir.path().join("m.bin");
+    ok(slds()
+        .arg("compose")
+        .arg(fixture("two_regime.json"))
+        .arg("--out")
+        .arg(&bin));
+    let bytes = std::fs::read(&bin).unwrap();
+    let trunc = write("trunc.bin", &bytes[..bytes.len() - 7]);
+    let cases: Vec<(&Path, Vec<&str>)> = vec![
+        (&nonstoch, vec!["nonstoch.json", "stochastic", "row 1"]),
+        (
+            &nonspd,
+            vec!["nonspd.json", "dynamics[1].q", "positive definite"],
+        ),
+        (&counts, vec!["counts.json", "regimes"]),
+        (&garbage, vec!["garbage.bin", "not an slds model file"]),
+        (&broken, vec!["broken.json", "line"]),
+        (&csv_as_model, vec!["two_regime.csv"]),
+        (&trunc, vec!["trunc.bin", "truncated"]),
+        (
+            Path::new("/nonexistent/model.json"),
+            vec!["/nonexistent/model.json"],
+        ),
+    ];
+    for (model, needles) in &cases {
+        let out = dir.path().join("post.json");
+        fails(&mut infer_cmd(model, &seq, &out), needles, Some(&out));
+        let y = dir.path().join("y.csv");
+        fails(
+            slds()
+                .arg("sample")
+                .arg(model)
+                .args(["-T", "5", "--out"])
+                .arg(&y),
+            needles,
+            Some(&y),
+        );
+        fails(slds().arg("info").arg(model), needles, None);
+        let both = dir.path().join("both.json");
+        fails(
+            slds()
+                .arg("compose")
+                .arg(fixture("two_regime.json"))
+                .arg(model)
+                .arg("--out")
+                .arg(&both),
+            needles,
+            Some(&both),
+        );
+    }
+}
+
+#[test]
+fn bad_arguments_exit_2_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.json");
+    fails(
+        slds()
+            .arg("fit")
+            .arg(fixture("two_regime.csv"))
+            .args(["--fix", "c,zz", "--out"])
+            .arg(&out),
+        &["--fix", "zz"],
+        Some(&out),
+    );
+    fails(
+        slds()
+            .arg("fit")
+            .arg(fixture("two_regime.csv"))
+            .args(["--engine", "gpb1", "--out"])
+            .arg(&out),
+        &["gpb1"],
+        Some(&out),
+    );
+    fails(
+        slds()
+            .arg("infer")
+            .arg(fixture("two_regime.json"))
+            .arg(fixture("two_regime.csv"))
+            .args(["--engine", "magic"]),
+        &["magic"],
+        None,
+    );
+    fails(slds().arg("frobnicate"), &["frobnicate"], None);
+    // exact on too long a sequence: a typed engine error, no output
+    let post = dir.path().join("p.json");
+    fails(
+        slds()
+            .arg("infer")
+            .arg(fixture("two_regime.json"))
+            .arg(fixture("two_regime.csv"))
+            .args(["--engine", "exact", "--out"])
+            .arg(&post),
+        &["exact", "two_regime.csv", "paths"],
+        Some(&post),
+    );
+    // compose of models with different dimensions names both files
+    fails(
+        slds()
+            .arg("compose")
+            .arg(fixture("two_regime.json"))
+            .arg(fixture("schema_example.json"))
+            .arg("--out")
+            .arg(&out),
+        &["schema_example.json", "two_regime.json"],
+        Some(&out),
+    );
+}
