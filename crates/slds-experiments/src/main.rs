@@ -7,8 +7,16 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
+mod data;
+mod paper;
+mod report;
+mod splice;
+
 #[derive(Parser)]
-#[command(name = "slds-experiments", about = "slds experiments (run through `cargo xtask`)")]
+#[command(
+    name = "slds-experiments",
+    about = "slds experiments (run through `cargo xtask`)"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -48,6 +56,9 @@ enum Cmd {
         /// The short version run by `cargo xtask test`.
         #[arg(long)]
         short: bool,
+        /// Seed of the random models.
+        #[arg(long, default_value_t = 2026)]
+        seed: u64,
     },
     /// Regenerate the committed fixtures (or, with --check, verify them).
     Fixtures {
@@ -59,21 +70,46 @@ enum Cmd {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Paper { data, out, .. } => {
-            let source = match &data {
-                Some(d) => format!("motion capture in {}", d.display()),
-                None => "the built-in SYNTHETIC corpus".to_string(),
+        Cmd::Paper {
+            data,
+            out,
+            seed,
+            quick,
+            verify,
+        } => {
+            let args = paper::PaperArgs {
+                data,
+                out,
+                seed,
+                quick,
+                verify,
             };
-            println!("paper: data: {source}; report directory {}", out.display());
-            println!("paper: not yet implemented: the experiments of paper §5 need slds-infer, slds-learn and slds-figure, which are still being built. Nothing was run and no report was written.");
+            paper::run(&args)?;
+            println!(
+                "paper: the tracking experiment (paper §5, Fig. 2(c)-(e)) is not implemented yet."
+            );
             Ok(())
         }
         Cmd::Track { .. } => {
             println!("track: not yet implemented (needs slds-figure part 2). Nothing was run.");
             Ok(())
         }
-        Cmd::CheckEngines { .. } => {
-            println!("check-engines: not yet implemented (the SLDS engines of slds-infer are still being built). Nothing was checked.");
+        Cmd::CheckEngines { short, seed } => {
+            let t = std::time::Instant::now();
+            let report = slds_infer::testing::check_engines(short, seed)
+                .map_err(|e| anyhow::anyhow!("check-engines: {e}"))?;
+            println!("{report}");
+            let failed = report.rows.iter().filter(|r| !r.passed()).count();
+            println!(
+                "check-engines: {} passed, {} failed ({:.1} s, seed {seed}{})",
+                report.rows.len() - failed,
+                failed,
+                t.elapsed().as_secs_f64(),
+                if short { ", short" } else { "" }
+            );
+            if failed > 0 {
+                anyhow::bail!("{failed} engine comparison(s) broke their stated tolerance");
+            }
             Ok(())
         }
         Cmd::Fixtures { .. } => {

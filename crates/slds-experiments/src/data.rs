@@ -1,0 +1,248 @@
+//! The corpus of the experiments: loading, standardisation, and splits held
+//! out by subject.
+
+use anyhow::{bail, Context, Result};
+use ndarray::{Array1, Array2, ArrayView2};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use slds_figure::{Dataset, MotionLabel, MotionSequence};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The two motion classes, in the order used for block indices.
+pub const CLASSES: [MotionLabel; 2] = [MotionLabel::Walk, MotionLabel::Run];
+
+/// Class names for reports (the paper says "jog"; CMU labels say "run").
+pub fn class_name(c: usize) -> &'static str {
+    ["walk", "jog/run"][c]
+}
+
+/// The corpus and where it came from.
+pub struct Corpus {
+    /// Every sequence.
+    pub sequences: Vec<MotionSequence>,
+    /// One-line description of the source.
+    pub source: String,
+    /// True for the built-in synthetic corpus.
+    pub synthetic: bool,
+}
+
+/// Loads `dir` (a `labels.tsv` data set) or, without it, the synthetic corpus.
+pub fn load_corpus(dir: Option<&Path>, seed: u64) -> Result<Corpus> {
+    match dir {
+        Some(d) => {
+            let opts = slds_figure::LoadOptions::default();
+            let ds: Dataset = slds_figure::load_dataset(d, &opts)
+                .with_context(|| format!("loading motion capture from {}", d.display()))?;
+            if ds.is_empty() {
+                bail!("{}: no sequences", d.display());
+            }
+            Ok(Corpus {
+                source: format!(
+                    "CMU motion capture in {} ({} sequences, {} frames at {} Hz after resampling)",
+                    d.display(),
+                    ds.len(),
+                    ds.total_frames(),
+                    ds.sequences[0].fps
+                ),
+                sequences: ds.sequences,
+                synthetic: false,
+            })
+        }
+        None => {
+            let cfg = slds_figure::synthetic::SyntheticConfig::default();
+            let opts = cfg.check().context("synthetic corpus options")?;
+            let ds = slds_figure::synthetic::synthetic_corpus(&opts, seed);
+            Ok(Corpus {
+                source: format!(
+                    "the built-in SYNTHETIC walk/jog corpus ({} sequences of {} simulated people, seed {seed})",
+                    ds.len(),
+                    ds.subjects().len()
+                ),
+                sequences: ds.sequences,
+                synthetic: true,
+            })
+        }
+    }
+}
+
+/// Class index of a sequence.
+pub fn class_of(s: &MotionSequence) -> usize {
+    CLASSES.iter().position(|c| *c == s.label).unwrap_or(0)
+}
+
+/// Per-channel standardisation fitted on training data.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Standardiser {
+    /// Channel means.
+    pub mean: Array1<f64>,
+    /// Channel standard deviations (floored at `1e-6`).
+    pub std: Array1<f64>,
+}
+
+impl Standardiser {
+    /// Fits means and standard deviations over all frames of `seqs`.
+    pub fn fit(seqs: &[&MotionSequence]) -> Self {
+        let m = seqs[0].data.ncols();
+        let mut n = 0.0;
+        let mut sum = Array1::<f64>::zeros(m);
+        let mut sq = Array1::<f64>::zeros(m);
+        for s in seqs {
+            for row in s.data.rows() {
+                n += 1.0;
+                sum += &row;
+                sq += &row.mapv(|v| v * v);
+            }
+        }
+        let mean = &sum / n;
+        let std = (&sq / n - &mean.mapv(|v| v * v)).mapv(|v| v.max(0.0).sqrt().max(1e-6));
+        Self { mean, std }
+    }
+
+    /// Standardised copy.
+    pub fn apply(&self, y: ArrayView2<f64>) -> Array2<f64> {
+        (&y - &self.mean) / &self.std
+    }
+
+    /// Back to the original units.
+    pub fn invert(&self, z: ArrayView2<f64>) -> Array2<f64> {
+        &z * &self.std + &self.mean
+    }
+}
+
+/// One train/test split.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Fold {
+    /// Index of the fold.
+    pub index: usize,
+    /// Subjects whose sequences are held out.
+    pub test_subjects: Vec<String>,
+    /// Indices (into the corpus) of training sequences.
+    pub train: Vec<usize>,
+    /// Indices of held-out sequences.
+    pub test: Vec<usize>,
+    /// How the split was made, including any fallback.
+    pub note: String,
+}
+
+/// Splits held out by subject: subjects are shuffled (seeded) and dealt into
+/// `k` groups; fold `f` holds out group `f`. When a fold's held-out set (or
+/// its training set) lacks a class, one sequence of that class is moved
+/// across and the note says so (the split is then by sequence for that class).
+pub fn subject_folds(seqs: &[MotionSequence], k: usize, seed: u64) -> Vec<Fold> {
+    let mut by_subject: BTreeMap<&str, Vec<usize>> = BTreeMap::new();
+    for (i, s) in seqs.iter().enumerate() {
+        by_subject.entry(s.subject.as_str()).or_default().push(i);
+    }
+    let mut subjects: Vec<&str> = by_subject.keys().copied().collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_f01d);
+    subjects.shuffle(&mut rng);
+    let k = k.clamp(1, subjects.len().max(1));
+    let mut folds = Vec::new();
+    for f in 0..k {
+        let test_subjects: Vec<String> = subjects
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| j % k == f)
+            .map(|(_, s)| s.to_string())
+            .collect();
+        let mut test: Vec<usize> = Vec::new();
+        let mut train: Vec<usize> = Vec::new();
+        for (subj, idx) in &by_subject {
+            if test_subjects.iter().any(|t| t == subj) {
+                test.extend(idx);
+            } else {
+                train.extend(idx);
+            }
+        }
+        let mut notes = vec![format!("held out by subject: {}", test_subjects.join(", "))];
+        for c in 0..CLASSES.len() {
+            for (from_train, what) in [(true, "held-out"), (false, "training")] {
+                let (src, dst) = if from_train {
+                    (&mut train, &mut test)
+                } else {
+                    (&mut test, &mut train)
+                };
+                let dst_has = dst.iter().any(|&i| class_of(&seqs[i]) == c);
+                let src_count = src.iter().filter(|&&i| class_of(&seqs[i]) == c).count();
+                if !dst_has && src_count >= 2 {
+                    let pos = src
+                        .iter()
+                        .position(|&i| class_of(&seqs[i]) == c)
+                        .expect("counted");
+                    let moved = src.remove(pos);
+                    dst.push(moved);
+                    notes.push(format!(
+                        "no {} {} sequence: moved {} ({}) across (held out by sequence for this class)",
+                        what,
+                        class_name(c),
+                        seqs[moved].source,
+                        seqs[moved].subject
+                    ));
+                }
+            }
+        }
+        train.sort_unstable();
+        test.sort_unstable();
+        folds.push(Fold {
+            index: f,
+            test_subjects,
+            train,
+            test,
+            note: notes.join("; "),
+        });
+    }
+    folds
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn corpus() -> Vec<MotionSequence> {
+        load_corpus(None, 7).unwrap().sequences
+    }
+
+    #[test]
+    fn folds_partition_and_hold_out_subjects() {
+        let seqs = corpus();
+        let folds = subject_folds(&seqs, 3, 1);
+        assert_eq!(folds.len(), 3);
+        for f in &folds {
+            assert_eq!(f.train.len() + f.test.len(), seqs.len());
+            for &i in &f.train {
+                assert!(!f.test.contains(&i));
+            }
+            for c in 0..2 {
+                assert!(f.train.iter().any(|&i| class_of(&seqs[i]) == c));
+                assert!(f.test.iter().any(|&i| class_of(&seqs[i]) == c));
+            }
+            // Held out by subject: no subject on both sides (synthetic data has both classes per subject).
+            for &i in &f.test {
+                assert!(f.test_subjects.contains(&seqs[i].subject));
+            }
+        }
+        // Every subject is held out exactly once.
+        let mut all: Vec<String> = folds.iter().flat_map(|f| f.test_subjects.clone()).collect();
+        all.sort();
+        all.dedup();
+        let mut subj: Vec<String> = seqs.iter().map(|s| s.subject.clone()).collect();
+        subj.sort();
+        subj.dedup();
+        assert_eq!(all, subj);
+    }
+
+    #[test]
+    fn standardiser_round_trips() {
+        let seqs = corpus();
+        let refs: Vec<&MotionSequence> = seqs.iter().collect();
+        let st = Standardiser::fit(&refs);
+        let z = st.apply(seqs[0].data.view());
+        let back = st.invert(z.view());
+        let err = (&back - &seqs[0].data)
+            .mapv(f64::abs)
+            .fold(0.0f64, |a, &b| a.max(b));
+        assert!(err < 1e-9);
+    }
+}

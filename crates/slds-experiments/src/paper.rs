@@ -1,0 +1,852 @@
+//! `cargo xtask paper`: the experiments of paper §5 — learning, classification
+//! of spliced walk/jog sequences, one-step-ahead prediction, synthesis, cost.
+//!
+//! Every number in `report.md` comes from `results.json`, which this module
+//! writes from the runs; the same seed gives the same numbers (wall times
+//! excepted).
+
+use crate::data::{class_name, class_of, load_corpus, subject_folds, Fold, Standardiser};
+use crate::splice::{draw_splice, frame_accuracy, mean_std, Splice, SpliceConfig};
+use anyhow::{bail, Context, Result};
+use ndarray::{Array2, ArrayView2, Axis};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+use slds_figure::MotionSequence;
+use slds_infer::{
+    block_labels, compose, path_block_labels, AnyEngine, Engine, EngineKind, SldsModel,
+};
+use slds_learn::{fit, init_from_hmm, EmConfig, InitConfig, Progress};
+use slds_markov::{CovarianceKind, GaussianHmm, HmmFitConfig};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `(model kind, states, engine)`.
+type Key = (String, usize, String);
+
+/// Options of one run.
+#[derive(Clone, Debug)]
+pub struct PaperArgs {
+    /// Labelled motion capture, or `None` for the synthetic corpus.
+    pub data: Option<PathBuf>,
+    /// Report directory.
+    pub out: PathBuf,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Reduced run.
+    pub quick: bool,
+    /// Check the written report afterwards.
+    pub verify: bool,
+}
+
+/// The sizes of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct Plan {
+    /// Switching states per class.
+    pub states: Vec<usize>,
+    /// SLDS orders.
+    pub orders: Vec<usize>,
+    /// E-step / segmentation engines.
+    pub engines: Vec<String>,
+    /// Number of folds run (held out by subject).
+    pub folds: usize,
+    /// EM iteration cap.
+    pub em_iters: usize,
+    /// Baum–Welch iteration cap.
+    pub hmm_iters: usize,
+    /// Spliced test sequences per fold.
+    pub splices_per_fold: usize,
+    /// Probability of leaving a block in the composite models.
+    pub eps: f64,
+    /// Splice layout.
+    pub splice_segments: usize,
+    /// Minimum segment length (frames).
+    pub splice_min_len: usize,
+    /// Maximum segment length (frames).
+    pub splice_max_len: usize,
+    /// Half-width of the B-spline blend at each join (frames).
+    pub splice_blend: usize,
+}
+
+impl Plan {
+    fn new(quick: bool) -> Self {
+        let sc = SpliceConfig::default();
+        Plan {
+            states: if quick { vec![1, 2] } else { vec![1, 2, 4] },
+            orders: vec![1, 2],
+            engines: vec!["viterbi".into(), "gpb2".into(), "variational".into()],
+            folds: if quick { 1 } else { 3 },
+            em_iters: if quick { 4 } else { 15 },
+            hmm_iters: if quick { 20 } else { 50 },
+            splices_per_fold: if quick { 6 } else { 20 },
+            eps: 0.02,
+            splice_segments: sc.segments,
+            splice_min_len: sc.min_len,
+            splice_max_len: sc.max_len,
+            splice_blend: sc.blend,
+        }
+    }
+}
+
+/// One learned model.
+#[derive(Clone, Debug, Serialize)]
+pub struct LearnRecord {
+    /// Fold index.
+    pub fold: usize,
+    /// `walk` or `jog/run`.
+    pub class: String,
+    /// `hmm`, `slds1`, `slds2`.
+    pub kind: String,
+    /// Switching states.
+    pub states: usize,
+    /// E-step engine (`baum-welch` for the HMM).
+    pub engine: String,
+    /// Training sequences.
+    pub sequences: usize,
+    /// Iterations run.
+    pub iterations: usize,
+    /// Whether the tolerance was met before the cap.
+    pub converged: bool,
+    /// Final objective (summed over sequences).
+    pub objective: f64,
+    /// What the objective is.
+    pub objective_kind: String,
+    /// Wall time of the whole fit (s).
+    pub seconds: f64,
+}
+
+/// How far apart the models learned with different E-step engines are.
+#[derive(Clone, Debug, Serialize)]
+pub struct EngineDiff {
+    /// Fold.
+    pub fold: usize,
+    /// Class.
+    pub class: String,
+    /// `slds1` / `slds2`.
+    pub kind: String,
+    /// Switching states.
+    pub states: usize,
+    /// The pair compared.
+    pub engines: (String, String),
+    /// `max_i ‖A_i − A'_π(i)‖_F / ‖A'_π(i)‖_F` after the best regime matching.
+    pub rel_diff_a: f64,
+    /// The same for `Q_i`.
+    pub rel_diff_q: f64,
+    /// `max |Z − Z'_π|`.
+    pub max_diff_z: f64,
+}
+
+/// Accuracy of one method over all splices.
+#[derive(Clone, Debug, Serialize)]
+pub struct ClassRecord {
+    /// `hmm`, `slds1`, `slds2`.
+    pub kind: String,
+    /// Switching states per class.
+    pub states: usize,
+    /// Segmentation engine (`viterbi` for the HMM).
+    pub engine: String,
+    /// Mean frame accuracy.
+    pub mean: f64,
+    /// Standard deviation over splices.
+    pub std: f64,
+    /// Per-splice accuracies, fold-major.
+    pub per_splice: Vec<f64>,
+    /// Mean wall time of the segmentation, microseconds per frame.
+    pub us_per_frame: f64,
+}
+
+/// One-step-ahead prediction on held-out sequences.
+#[derive(Clone, Debug, Serialize)]
+pub struct PredRecord {
+    /// `hmm`, `slds1`, `slds2`.
+    pub kind: String,
+    /// Switching states.
+    pub states: usize,
+    /// Engine whose learned model predicts (the filter is GPB2's forward pass).
+    pub learned_with: String,
+    /// Mean `log p(y_{t+1} | y_{0..t})` per frame (standardised units).
+    pub loglik_per_frame: f64,
+    /// RMSE of the predictive mean (standardised units, all channels).
+    pub rmse: f64,
+    /// Frames scored.
+    pub frames: usize,
+}
+
+/// An example splice with every method's labels (the paper's Fig. 2(a)–(b)).
+#[derive(Clone, Debug, Serialize)]
+pub struct ExampleSplice {
+    /// Switching states of the models used.
+    pub states: usize,
+    /// Model order of the SLDS used.
+    pub order: usize,
+    /// True class per frame.
+    pub truth: Vec<usize>,
+    /// Frames where segments were joined.
+    pub joins: Vec<usize>,
+    /// `(method, labels)`.
+    pub labels: Vec<(String, Vec<usize>)>,
+    /// `(method, accuracy)` recomputed from the labels above.
+    pub accuracy: Vec<(String, f64)>,
+    /// GPB2's posterior probability of the jog block per frame.
+    pub gpb2_p_jog: Vec<f64>,
+    /// Figure file.
+    pub figure: String,
+}
+
+/// Engine cost.
+#[derive(Clone, Debug, Serialize)]
+pub struct CostRecord {
+    /// Engine.
+    pub engine: String,
+    /// Mean inference time on the test splices (µs per frame), composite models.
+    pub infer_us_per_frame: f64,
+    /// Mean EM iteration time (s) over all SLDS fits with this engine.
+    pub learn_s_per_iter: f64,
+}
+
+/// Synthesis summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct SynthRecord {
+    /// Model used.
+    pub model: String,
+    /// Frames of the short sample (Fig. 2(f)).
+    pub short_frames: usize,
+    /// Frames of the long sample.
+    pub long_frames: usize,
+    /// Figure files.
+    pub figures: Vec<String>,
+    /// Per-window standard deviation of the hip angles in the long sample
+    /// (radians), one value per window of 50 frames: drift shows here.
+    pub long_hip_std_per_window: Vec<f64>,
+    /// Regime switches in the long sample.
+    pub long_switches: usize,
+}
+
+/// Everything `results.json` holds.
+#[derive(Clone, Debug, Serialize)]
+pub struct Results {
+    /// Data source, one line.
+    pub source: String,
+    /// Whether the data are the built-in synthetic corpus.
+    pub synthetic: bool,
+    /// Seed.
+    pub seed: u64,
+    /// Quick run.
+    pub quick: bool,
+    /// Sizes.
+    pub plan: Plan,
+    /// Splits.
+    pub folds: Vec<Fold>,
+    /// Learned models.
+    pub learning: Vec<LearnRecord>,
+    /// Model differences across engines.
+    pub engine_differences: Vec<EngineDiff>,
+    /// Classification table.
+    pub classification: Vec<ClassRecord>,
+    /// Example splices.
+    pub examples: Vec<ExampleSplice>,
+    /// Prediction table.
+    pub prediction: Vec<PredRecord>,
+    /// Synthesis.
+    pub synthesis: Option<SynthRecord>,
+    /// Cost table.
+    pub cost: Vec<CostRecord>,
+    /// Total wall time (s).
+    pub seconds: f64,
+}
+
+/// The models of one fold, per class.
+struct ClassModels {
+    hmm: Vec<(usize, GaussianHmm)>,
+    /// `(order, states, engine) → model`
+    slds: Vec<(usize, usize, String, SldsModel)>,
+}
+
+fn engine(name: &str) -> Result<AnyEngine> {
+    AnyEngine::from_name(name).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+fn kind_name(order: usize) -> String {
+    format!("slds{order}")
+}
+
+/// Runs the experiments and writes the report.
+pub fn run(args: &PaperArgs) -> Result<Results> {
+    let t0 = Instant::now();
+    let plan = Plan::new(args.quick);
+    let corpus = load_corpus(args.data.as_deref(), args.seed)?;
+    println!("paper: data: {}", corpus.source);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating report directory {}", args.out.display()))?;
+    let seqs = &corpus.sequences;
+    let folds: Vec<Fold> = subject_folds(seqs, 3, args.seed)
+        .into_iter()
+        .take(plan.folds)
+        .collect();
+    let mut learning = Vec::new();
+    let mut diffs = Vec::new();
+    let mut class_acc: BTreeMap<Key, (Vec<f64>, f64, usize)> = BTreeMap::new();
+    let mut preds: BTreeMap<Key, (f64, f64, usize)> = BTreeMap::new();
+    let mut examples = Vec::new();
+    let mut infer_cost: BTreeMap<String, (f64, usize)> = BTreeMap::new();
+    let mut synthesis = None;
+
+    for fold in &folds {
+        println!("paper: fold {} — {}", fold.index, fold.note);
+        let train: Vec<&MotionSequence> = fold.train.iter().map(|&i| &seqs[i]).collect();
+        let st = Standardiser::fit(&train);
+        let norm = |i: &usize| st.apply(seqs[*i].data.view());
+        let train_by_class: Vec<Vec<Array2<f64>>> = (0..2)
+            .map(|c| {
+                fold.train
+                    .iter()
+                    .filter(|&&i| class_of(&seqs[i]) == c)
+                    .map(norm)
+                    .collect()
+            })
+            .collect();
+        let test_by_class: Vec<Vec<Array2<f64>>> = (0..2)
+            .map(|c| {
+                fold.test
+                    .iter()
+                    .filter(|&&i| class_of(&seqs[i]) == c)
+                    .map(norm)
+                    .collect()
+            })
+            .collect();
+        // --- 1. learning ---
+        let mut models: Vec<ClassModels> = Vec::new();
+        for (c, train_c) in train_by_class.iter().enumerate() {
+            let views: Vec<ArrayView2<f64>> = train_c.iter().map(|a| a.view()).collect();
+            let cm = learn_class(&plan, fold.index, c, &views, args.seed, &mut learning)?;
+            models.push(cm);
+        }
+        for (c, cm) in models.iter().enumerate() {
+            engine_differences(&plan, fold.index, c, cm, &mut diffs);
+        }
+        // --- 2. classification ---
+        let pools: Vec<Vec<ArrayView2<f64>>> = test_by_class
+            .iter()
+            .map(|v| v.iter().map(|a| a.view()).collect())
+            .collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(1000 + fold.index as u64));
+        let scfg = SpliceConfig::default();
+        let splices: Vec<Splice> = (0..plan.splices_per_fold)
+            .map(|_| draw_splice(&pools, &scfg, &mut rng))
+            .collect();
+        for &s in &plan.states {
+            // HMM baseline.
+            let walk = &models[0]
+                .hmm
+                .iter()
+                .find(|(k, _)| *k == s)
+                .expect("fitted")
+                .1;
+            let jog = &models[1]
+                .hmm
+                .iter()
+                .find(|(k, _)| *k == s)
+                .expect("fitted")
+                .1;
+            let (hmm, blocks) = GaussianHmm::compose(&[walk, jog], plan.eps)
+                .map_err(|e| anyhow::anyhow!("composing HMMs: {e}"))?;
+            let mut hmm_labels = Vec::new();
+            for sp in &splices {
+                let t = Instant::now();
+                let (path, _) = hmm
+                    .viterbi(sp.y.view())
+                    .map_err(|e| anyhow::anyhow!("HMM Viterbi: {e}"))?;
+                let dt = t.elapsed().as_secs_f64();
+                let labels = blocks
+                    .label_path(&path)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                let e = class_acc
+                    .entry(("hmm".into(), s, "viterbi".into()))
+                    .or_default();
+                e.0.push(frame_accuracy(&sp.truth, &labels));
+                e.1 += dt * 1e6;
+                e.2 += sp.truth.len();
+                hmm_labels.push(labels);
+            }
+            for &order in &plan.orders {
+                let mut ex_labels: Vec<(String, Vec<usize>)> =
+                    vec![("HMM".into(), hmm_labels[0].clone())];
+                let mut p_jog = Vec::new();
+                for en in &plan.engines {
+                    let get = |c: usize| {
+                        models[c]
+                            .slds
+                            .iter()
+                            .find(|(o, k, e, _)| *o == order && *k == s && e == en)
+                            .map(|x| &x.3)
+                            .expect("fitted")
+                    };
+                    let comp = compose(&[get(0), get(1)], plan.eps)
+                        .map_err(|e| anyhow::anyhow!("composing SLDS: {e}"))?;
+                    let eng = engine(en)?;
+                    let results: Vec<(Vec<usize>, Vec<f64>, f64)> = splices
+                        .par_iter()
+                        .map(|sp| -> Result<_> {
+                            let t = Instant::now();
+                            let post = eng
+                                .infer(&comp.model, sp.y.view())
+                                .map_err(|e| anyhow::anyhow!("{en} on a splice: {e}"))?;
+                            let dt = t.elapsed().as_secs_f64();
+                            let labels = match (&post.map_path, eng.kind()) {
+                                (Some(p), EngineKind::Viterbi) => {
+                                    path_block_labels(p, &comp.offsets)
+                                }
+                                _ => block_labels(post.switch_marginals.view(), &comp.offsets),
+                            };
+                            let pj: Vec<f64> = post
+                                .switch_marginals
+                                .slice(ndarray::s![.., comp.offsets[1]..])
+                                .sum_axis(Axis(1))
+                                .to_vec();
+                            Ok((labels, pj, dt))
+                        })
+                        .collect::<Result<Vec<_>>>()?;
+                    let kname = kind_name(order);
+                    for (k, (labels, pj, dt)) in results.into_iter().enumerate() {
+                        let e = class_acc.entry((kname.clone(), s, en.clone())).or_default();
+                        e.0.push(frame_accuracy(&splices[k].truth, &labels));
+                        e.1 += dt * 1e6;
+                        e.2 += splices[k].truth.len();
+                        let ce = infer_cost.entry(en.clone()).or_default();
+                        ce.0 += dt * 1e6;
+                        ce.1 += splices[k].truth.len();
+                        if k == 0 {
+                            ex_labels.push((format!("SLDS {en}"), labels));
+                            if en == "gpb2" {
+                                p_jog = pj;
+                            }
+                        }
+                    }
+                    // --- 3. prediction (walk model on held-out walks, jog on jogs) ---
+                    for (c, test_c) in test_by_class.iter().enumerate() {
+                        let m = get(c);
+                        for y in test_c {
+                            let (ll, se, n) = slds_one_step(m, y.view())?;
+                            let e = preds.entry((kname.clone(), s, en.clone())).or_default();
+                            e.0 += ll;
+                            e.1 += se;
+                            e.2 += n;
+                        }
+                    }
+                }
+                if fold.index == 0 && (s == *plan.states.last().unwrap() || s == 1) {
+                    let name = format!("fig2_classification_S{s}_order{order}");
+                    let accuracy = ex_labels
+                        .iter()
+                        .map(|(m, l)| (m.clone(), frame_accuracy(&splices[0].truth, l)))
+                        .collect();
+                    examples.push(ExampleSplice {
+                        states: s,
+                        order,
+                        truth: splices[0].truth.clone(),
+                        joins: splices[0].joins.clone(),
+                        labels: ex_labels,
+                        accuracy,
+                        gpb2_p_jog: p_jog,
+                        figure: name,
+                    });
+                }
+            }
+            // HMM prediction.
+            for (m, test_c) in [walk, jog].into_iter().zip(&test_by_class) {
+                for y in test_c {
+                    let p = m
+                        .predictive(y.view())
+                        .map_err(|e| anyhow::anyhow!("HMM predictive: {e}"))?;
+                    let target = y.slice(ndarray::s![1.., ..]);
+                    let se = (&p.mean - &target).mapv(|v| v * v).sum();
+                    let e = preds
+                        .entry(("hmm".into(), s, "baum-welch".into()))
+                        .or_default();
+                    e.0 += p.log_density.sum();
+                    e.1 += se;
+                    e.2 += target.nrows();
+                }
+            }
+        }
+        // --- 4. synthesis from the walk model of the first fold ---
+        if fold.index == 0 {
+            let s = *plan.states.last().unwrap();
+            let order = *plan.orders.last().unwrap();
+            let m = models[0]
+                .slds
+                .iter()
+                .find(|(o, k, e, _)| *o == order && *k == s && e == "gpb2")
+                .map(|x| &x.3)
+                .expect("fitted");
+            synthesis = Some(synthesise(
+                m,
+                &st,
+                &train,
+                &args.out,
+                corpus.synthetic,
+                args.seed,
+                &format!("walk SLDS, order {order}, S = {s}, learned with GPB2"),
+            )?);
+        }
+    }
+
+    let classification: Vec<ClassRecord> = class_acc
+        .into_iter()
+        .map(|((kind, states, engine), (acc, us, frames))| {
+            let (mean, std) = mean_std(&acc);
+            ClassRecord {
+                kind,
+                states,
+                engine,
+                mean,
+                std,
+                per_splice: acc,
+                us_per_frame: us / frames.max(1) as f64,
+            }
+        })
+        .collect();
+    let prediction: Vec<PredRecord> = preds
+        .into_iter()
+        .map(|((kind, states, learned_with), (ll, se, n))| PredRecord {
+            kind,
+            states,
+            learned_with,
+            loglik_per_frame: ll / n.max(1) as f64,
+            rmse: (se / (n.max(1) as f64 * 8.0)).sqrt(),
+            frames: n,
+        })
+        .collect();
+    let cost: Vec<CostRecord> = plan
+        .engines
+        .iter()
+        .map(|en| {
+            let (us, n) = infer_cost.get(en).copied().unwrap_or((0.0, 0));
+            let fits: Vec<&LearnRecord> = learning
+                .iter()
+                .filter(|r| &r.engine == en && r.iterations > 0)
+                .collect();
+            let secs: f64 = fits.iter().map(|r| r.seconds).sum();
+            let iters: usize = fits.iter().map(|r| r.iterations).sum();
+            CostRecord {
+                engine: en.clone(),
+                infer_us_per_frame: us / n.max(1) as f64,
+                learn_s_per_iter: secs / iters.max(1) as f64,
+            }
+        })
+        .collect();
+    let results = Results {
+        source: corpus.source.clone(),
+        synthetic: corpus.synthetic,
+        seed: args.seed,
+        quick: args.quick,
+        plan,
+        folds,
+        learning,
+        engine_differences: diffs,
+        classification,
+        examples,
+        prediction,
+        synthesis,
+        cost,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    crate::report::write(&args.out, &results)?;
+    if args.verify {
+        crate::report::verify(&args.out)?;
+        println!("paper: verified {}", args.out.display());
+    }
+    println!(
+        "paper: report written to {} ({:.0} s)",
+        args.out.join("report.md").display(),
+        results.seconds
+    );
+    Ok(results)
+}
+
+/// Fits the HMMs and SLDSs of one class of one fold.
+fn learn_class(
+    plan: &Plan,
+    fold: usize,
+    c: usize,
+    seqs: &[ArrayView2<f64>],
+    seed: u64,
+    records: &mut Vec<LearnRecord>,
+) -> Result<ClassModels> {
+    if seqs.is_empty() {
+        bail!(
+            "fold {fold}: no training sequences of class {}",
+            class_name(c)
+        );
+    }
+    let mut hmm = Vec::new();
+    for &s in &plan.states {
+        let t = Instant::now();
+        let cfg: HmmFitConfig = HmmFitConfig::builder(s)
+            .covariance(CovarianceKind::Full)
+            .max_iter(plan.hmm_iters)
+            .seed(seed.wrapping_add(17 * s as u64 + c as u64))
+            .check()
+            .map_err(|e| anyhow::anyhow!("HMM config: {e}"))?;
+        let f = cfg
+            .fit(seqs)
+            .map_err(|e| anyhow::anyhow!("fold {fold} {} HMM S={s}: {e}", class_name(c)))?;
+        records.push(LearnRecord {
+            fold,
+            class: class_name(c).into(),
+            kind: "hmm".into(),
+            states: s,
+            engine: "baum-welch".into(),
+            sequences: seqs.len(),
+            iterations: f.log_likelihood_trace.len().saturating_sub(1),
+            converged: f.converged,
+            objective: *f.log_likelihood_trace.last().unwrap_or(&f64::NAN),
+            objective_kind: "log_likelihood".into(),
+            seconds: t.elapsed().as_secs_f64(),
+        });
+        hmm.push((s, f.model));
+    }
+    // SLDS fits, in parallel over (order, states, engine).
+    let mut jobs = Vec::new();
+    for &order in &plan.orders {
+        for &s in &plan.states {
+            for en in &plan.engines {
+                jobs.push((order, s, en.clone()));
+            }
+        }
+    }
+    let fitted: Vec<(LearnRecord, (usize, usize, String, SldsModel))> = jobs
+        .par_iter()
+        .map(|(order, s, en)| -> Result<_> {
+            let t = Instant::now();
+            let mut icfg = InitConfig::new(*s, *order);
+            icfg.hmm_max_iter = plan.hmm_iters;
+            icfg.seed = seed.wrapping_add(17 * *s as u64 + c as u64);
+            let (m0, _) = init_from_hmm(seqs, &icfg).map_err(|e| {
+                anyhow::anyhow!("fold {fold} {} SLDS{order} S={s} init: {e}", class_name(c))
+            })?;
+            let cfg = EmConfig::paper(engine(en)?)
+                .max_iter(plan.em_iters)
+                .tol(1e-5)
+                .progress(Progress::Never)
+                .check()
+                .map_err(|e| anyhow::anyhow!("EM config: {e}"))?;
+            let r = fit(m0, seqs, &cfg).map_err(|e| {
+                anyhow::anyhow!(
+                    "fold {fold} {} SLDS{order} S={s} EM ({en}): {e}",
+                    class_name(c)
+                )
+            })?;
+            let rec = LearnRecord {
+                fold,
+                class: class_name(c).into(),
+                kind: kind_name(*order),
+                states: *s,
+                engine: en.clone(),
+                sequences: seqs.len(),
+                iterations: r.iterations,
+                converged: r.converged,
+                objective: r.final_objective(),
+                objective_kind: format!("{:?}", r.trace.last().map(|x| x.objective_kind)),
+                seconds: t.elapsed().as_secs_f64(),
+            };
+            Ok((rec, (*order, *s, en.clone(), r.model)))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let mut slds = Vec::new();
+    for (rec, m) in fitted {
+        println!(
+            "paper:   {} {} S={} {}: {} iterations, objective {:.1} ({:.1} s)",
+            rec.class, rec.kind, rec.states, rec.engine, rec.iterations, rec.objective, rec.seconds
+        );
+        records.push(rec);
+        slds.push(m);
+    }
+    Ok(ClassModels { hmm, slds })
+}
+
+fn permutations(n: usize) -> Vec<Vec<usize>> {
+    if n == 0 {
+        return vec![vec![]];
+    }
+    let mut out = Vec::new();
+    for p in permutations(n - 1) {
+        for k in 0..=p.len() {
+            let mut q = p.clone();
+            q.insert(k, n - 1);
+            out.push(q);
+        }
+    }
+    out
+}
+
+fn fro(a: ArrayView2<f64>) -> f64 {
+    a.iter().map(|v| v * v).sum::<f64>().sqrt()
+}
+
+/// Compares the models learned by each pair of engines (best regime matching).
+fn engine_differences(
+    plan: &Plan,
+    fold: usize,
+    c: usize,
+    cm: &ClassModels,
+    out: &mut Vec<EngineDiff>,
+) {
+    for &order in &plan.orders {
+        for &s in &plan.states {
+            let get = |en: &str| {
+                cm.slds
+                    .iter()
+                    .find(|(o, k, e, _)| *o == order && *k == s && e == en)
+                    .map(|x| &x.3)
+            };
+            for (i, a) in plan.engines.iter().enumerate() {
+                for b in &plan.engines[i + 1..] {
+                    let (Some(ma), Some(mb)) = (get(a), get(b)) else {
+                        continue;
+                    };
+                    let mut best = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+                    for p in permutations(s) {
+                        let mut da: f64 = 0.0;
+                        let mut dq: f64 = 0.0;
+                        for (x, &pr) in ma.dynamics.iter().zip(&p) {
+                            let y = &mb.dynamics[pr];
+                            da = da.max(fro((&x.a - &y.a).view()) / fro(y.a.view()).max(1e-12));
+                            dq = dq.max(fro((&x.q - &y.q).view()) / fro(y.q.view()).max(1e-12));
+                        }
+                        let za = ma.chain.transition();
+                        let zb = mb.chain.transition();
+                        let mut dz: f64 = 0.0;
+                        for j in 0..s {
+                            for k in 0..s {
+                                dz = dz.max((za[[j, k]] - zb[[p[j], p[k]]]).abs());
+                            }
+                        }
+                        if da < best.0 {
+                            best = (da, dq, dz);
+                        }
+                    }
+                    out.push(EngineDiff {
+                        fold,
+                        class: class_name(c).into(),
+                        kind: kind_name(order),
+                        states: s,
+                        engines: (a.clone(), b.clone()),
+                        rel_diff_a: best.0,
+                        rel_diff_q: best.1,
+                        max_diff_z: best.2,
+                    });
+                }
+            }
+        }
+    }
+}
+
+/// One-step-ahead prediction with the GPB2 forward filter: returns the sum of
+/// `log p(y_t | y_{0..t-1})` for `t ≥ 1`, the sum of squared errors of the
+/// predictive mean, and the number of frames scored.
+fn slds_one_step(m: &SldsModel, y: ArrayView2<f64>) -> Result<(f64, f64, usize)> {
+    let mut f = slds_infer::online::OnlineGpb2::new(m).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let s = m.num_regimes();
+    let z = m.chain.transition();
+    let stacked: Vec<_> = (0..s).map(|i| m.stacked_dynamics(i)).collect();
+    let emis: Vec<_> = (0..s).map(|i| m.stacked_emission(i)).collect();
+    let mut ll = 0.0;
+    let mut se = 0.0;
+    let mut n = 0;
+    for t in 0..y.nrows() {
+        if t > 0 {
+            let b = f.belief();
+            let mut pred = ndarray::Array1::<f64>::zeros(y.ncols());
+            for j in 0..s {
+                for i in 0..s {
+                    let w = b.probs[j] * z[[j, i]];
+                    if w == 0.0 {
+                        continue;
+                    }
+                    let (a, bb, _) = &stacked[i];
+                    let zp = a.dot(&b.means.row(j)) + bb;
+                    let (c, d, _) = &emis[i];
+                    pred = pred + (c.dot(&zp) + d) * w;
+                }
+            }
+            se += (&pred - &y.row(t)).mapv(|v| v * v).sum();
+        }
+        let inc = f.push(y.row(t)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        if t > 0 {
+            ll += inc;
+            n += 1;
+        }
+    }
+    Ok((ll, se, n))
+}
+
+fn synthesise(
+    m: &SldsModel,
+    st: &Standardiser,
+    train: &[&MotionSequence],
+    out: &Path,
+    synthetic: bool,
+    seed: u64,
+    what: &str,
+) -> Result<SynthRecord> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(4242));
+    let tag = if synthetic { " (synthetic data)" } else { "" };
+    let fig = train
+        .iter()
+        .find(|s| s.label == slds_figure::MotionLabel::Walk)
+        .unwrap_or(&train[0]);
+    let planar = fig.figure().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut figures = Vec::new();
+    let short = m.sample(50, &mut rng);
+    let poses = st.invert(short.y.view());
+    for ext in ["svg", "png"] {
+        let name = format!("fig2f_synthesis.{ext}");
+        let opts = slds_figure::render::RenderOptions {
+            title: Some(format!("50 frames sampled from the learned {what}{tag}")),
+            ..Default::default()
+        };
+        slds_figure::render::render_superimposed(
+            &out.join(&name),
+            &planar,
+            poses.view(),
+            fig.fps,
+            Some(&short.s),
+            &opts,
+        )
+        .map_err(|e| anyhow::anyhow!("rendering synthesis: {e}"))?;
+        figures.push(name);
+    }
+    let long_t = 400;
+    let long = m.sample(long_t, &mut rng);
+    let lp = st.invert(long.y.view());
+    let hip_l: Vec<f64> = lp.column(3).to_vec();
+    let hip_r: Vec<f64> = lp.column(4).to_vec();
+    let knee_l: Vec<f64> = lp.column(5).to_vec();
+    let mut windows = Vec::new();
+    for w in hip_l.chunks(50) {
+        windows.push(mean_std(w).1);
+    }
+    for ext in ["svg", "png"] {
+        let name = format!("synthesis_long.{ext}");
+        slds_figure::render::plot_lines(
+            &out.join(&name),
+            &format!("{long_t} frames sampled from the learned {what}{tag}: joint angles (rad)"),
+            &[("hip_l", &hip_l), ("hip_r", &hip_r), ("knee_l", &knee_l)],
+            &slds_figure::render::PlotOptions::default(),
+        )
+        .map_err(|e| anyhow::anyhow!("plotting long sample: {e}"))?;
+        figures.push(name);
+    }
+    let switches = long.s.windows(2).filter(|w| w[0] != w[1]).count();
+    Ok(SynthRecord {
+        model: what.into(),
+        short_frames: 50,
+        long_frames: long_t,
+        figures,
+        long_hip_std_per_window: windows,
+        long_switches: switches,
+    })
+}

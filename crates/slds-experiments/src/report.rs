@@ -1,0 +1,425 @@
+//! `report.md` and `results.json` from [`Results`], and their verification.
+
+use crate::paper::{ClassRecord, Results};
+use crate::splice::frame_accuracy;
+use anyhow::{bail, Context, Result};
+use std::fmt::Write as _;
+use std::path::Path;
+
+fn atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    slds_figure::render::write_atomic(path, bytes)
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+}
+
+fn find<'a>(r: &'a Results, kind: &str, s: usize, engine: &str) -> Option<&'a ClassRecord> {
+    r.classification
+        .iter()
+        .find(|c| c.kind == kind && c.states == s && c.engine == engine)
+}
+
+/// Writes the figures of the example splices, `results.json` and `report.md`.
+pub fn write(out: &Path, r: &Results) -> Result<()> {
+    let tag = if r.synthetic {
+        " — SYNTHETIC data"
+    } else {
+        ""
+    };
+    for ex in &r.examples {
+        let strips: Vec<(&str, &[usize])> = std::iter::once(("truth", ex.truth.as_slice()))
+            .chain(ex.labels.iter().map(|(n, l)| (n.as_str(), l.as_slice())))
+            .collect();
+        let soft = [("GPB2 P(jog)", ex.gpb2_p_jog.as_slice())];
+        for ext in ["svg", "png"] {
+            slds_figure::render::plot_label_strips(
+                &out.join(format!("{}.{ext}", ex.figure)),
+                &format!(
+                    "walk (colour 0) / jog (colour 1): S = {} per class, SLDS order {}{tag}",
+                    ex.states, ex.order
+                ),
+                &strips,
+                &soft,
+                &slds_figure::render::PlotOptions::default(),
+            )
+            .map_err(|e| anyhow::anyhow!("plotting {}: {e}", ex.figure))?;
+        }
+    }
+    let json = serde_json::to_string_pretty(r).context("serialising results")?;
+    atomic(&out.join("results.json"), json.as_bytes())?;
+    atomic(&out.join("report.md"), markdown(r).as_bytes())?;
+    Ok(())
+}
+
+fn markdown(r: &Results) -> String {
+    let mut s = String::new();
+    let first = if r.synthetic {
+        "**SYNTHETIC DATA**: this report was made from the built-in synthetic walk/jog corpus, not from motion capture. Run `cargo xtask paper --data DIR` on real data."
+    } else {
+        "Data: real motion capture (see below)."
+    };
+    let _ = writeln!(s, "{first}\n");
+    let _ = writeln!(
+        s,
+        "# Learning switching linear models of human motion — reproduction report\n"
+    );
+    let _ = writeln!(
+        s,
+        "Source: {}. Seed {}{}. Total wall time {:.0} s. Every number below is in `results.json`.\n",
+        r.source,
+        r.seed,
+        if r.quick { ", **quick run** (reduced sizes)" } else { "" },
+        r.seconds
+    );
+    let p = &r.plan;
+    let _ = writeln!(
+        s,
+        "Setup: per class (walk, jog/run) an HMM (full covariance, k-means++ start, Baum–Welch ≤ {} iterations) and SLDS of order {:?} with S ∈ {:?} switching states, started from the HMM's Viterbi segmentation (least squares per regime) and refined by EM (≤ {} iterations, the paper's setting: C = I fixed, A, b, Q, R, x₀, Z, π₀ learned) with each of the E-step engines {:?}. Data are standardised per channel with the training set's mean and deviation. Composite walk⊕jog models leave a block with probability ε = {}. Splits are held out by subject ({} fold(s)).\n",
+        p.hmm_iters, p.orders, p.states, p.em_iters, p.engines, p.eps, p.folds
+    );
+    for f in &r.folds {
+        let _ = writeln!(
+            s,
+            "- fold {}: {} training / {} held-out sequences; {}",
+            f.index,
+            f.train.len(),
+            f.test.len(),
+            f.note
+        );
+    }
+    // Classification table.
+    let _ = writeln!(s, "\n## Classification of spliced walk/jog sequences\n");
+    let _ = writeln!(
+        s,
+        "{} splices per fold, each {} segments of {}–{} frames from held-out sequences, joined with a cubic B-spline blend over ±{} frames. Frame accuracy, mean ± standard deviation over splices:\n",
+        p.splices_per_fold, p.splice_segments, p.splice_min_len, p.splice_max_len, p.splice_blend
+    );
+    let _ = write!(s, "| model | ");
+    for st in &p.states {
+        let _ = write!(s, "S = {st} | ");
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(s, "|---|{}", "---|".repeat(p.states.len()));
+    let mut rows: Vec<(String, String, String)> =
+        vec![("HMM (Viterbi)".into(), "hmm".into(), "viterbi".into())];
+    for o in &p.orders {
+        for e in &p.engines {
+            rows.push((
+                format!("SLDS order {o}, {e}"),
+                format!("slds{o}"),
+                e.clone(),
+            ));
+        }
+    }
+    for (label, kind, eng) in &rows {
+        let _ = write!(s, "| {label} | ");
+        for st in &p.states {
+            match find(r, kind, *st, eng) {
+                Some(c) => {
+                    let _ = write!(s, "{:.3} ± {:.3} | ", c.mean, c.std);
+                }
+                None => {
+                    let _ = write!(s, "— | ");
+                }
+            }
+        }
+        let _ = writeln!(s);
+    }
+    for ex in &r.examples {
+        let _ = writeln!(
+            s,
+            "\n![example splice, S = {}, order {}]({}.svg)\n\nExample splice (fold 0), S = {} per class, SLDS order {}: {}.",
+            ex.states,
+            ex.order,
+            ex.figure,
+            ex.states,
+            ex.order,
+            ex.accuracy
+                .iter()
+                .map(|(m, a)| format!("{m} {a:.3}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    // Findings versus the paper's.
+    let _ = writeln!(s, "\n### Against the paper's findings\n");
+    for line in findings(r) {
+        let _ = writeln!(s, "- {line}");
+    }
+    // Learning.
+    let _ = writeln!(s, "\n## Learning: do the engines learn different models?\n");
+    let _ = writeln!(s, "Largest relative Frobenius difference of the learned `A_i` and `Q_i` (after the best regime matching) and largest difference of `Z`, between models learned with two E-step engines from the same HMM initialisation:\n");
+    let _ = writeln!(
+        s,
+        "| fold | class | model | S | engines | ΔA (rel) | ΔQ (rel) | ΔZ (max) |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    for d in &r.engine_differences {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} vs {} | {:.3} | {:.3} | {:.3} |",
+            d.fold,
+            d.class,
+            d.kind,
+            d.states,
+            d.engines.0,
+            d.engines.1,
+            d.rel_diff_a,
+            d.rel_diff_q,
+            d.max_diff_z
+        );
+    }
+    // Prediction.
+    let _ = writeln!(s, "\n## One-step-ahead prediction on held-out sequences\n");
+    let _ = writeln!(s, "Walk models on held-out walks, jog models on held-out jogs; standardised units. SLDS predictions use the GPB2 forward filter (`log p(y_t | y_0..t-1)` is its approximation); the HMM's are exact.\n");
+    let _ = writeln!(
+        s,
+        "| model | S | learned with | log-lik per frame | RMSE | frames |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    for q in &r.prediction {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.3} | {:.3} | {} |",
+            q.kind, q.states, q.learned_with, q.loglik_per_frame, q.rmse, q.frames
+        );
+    }
+    // Synthesis.
+    if let Some(sy) = &r.synthesis {
+        let _ = writeln!(s, "\n## Synthesis\n");
+        let _ = writeln!(
+            s,
+            "{} frames sampled from the {} (paper Fig. 2(f): frames superimposed along the path, discrete states below):\n\n![synthesis](fig2f_synthesis.svg)\n",
+            sy.short_frames, sy.model
+        );
+        let _ = writeln!(
+            s,
+            "A longer sample of {} frames ({} regime switches): ![long sample](synthesis_long.svg)\n\nStandard deviation of the left hip angle per 50-frame window (rad): {}. The paper reports that synthesized walks become less realistic with time for lack of global constraints; compare the windows above with a real walk's.",
+            sy.long_frames,
+            sy.long_switches,
+            sy.long_hip_std_per_window
+                .iter()
+                .map(|v| format!("{v:.3}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    // Cost.
+    let _ = writeln!(s, "\n## Cost\n");
+    let _ = writeln!(s, "Wall time on this machine (segmenting the composite models on the splices; EM iterations of the SLDS fits, which ran in parallel over models, so per-iteration times include contention):\n");
+    let _ = writeln!(s, "| engine | inference µs/frame | learning s/iteration |");
+    let _ = writeln!(s, "|---|---|---|");
+    for c in &r.cost {
+        let _ = writeln!(
+            s,
+            "| {} | {:.1} | {:.3} |",
+            c.engine, c.infer_us_per_frame, c.learn_s_per_iter
+        );
+    }
+    s
+}
+
+/// Plain statements of what the runs show, against each hypothesis of the paper.
+pub fn findings(r: &Results) -> Vec<String> {
+    let p = &r.plan;
+    let mut out = Vec::new();
+    // 1. SLDS vs HMM.
+    let mut better = 0;
+    let mut total = 0;
+    for &st in &p.states {
+        if let Some(h) = find(r, "hmm", st, "viterbi") {
+            for o in &p.orders {
+                for e in &p.engines {
+                    if let Some(c) = find(r, &format!("slds{o}"), st, e) {
+                        total += 1;
+                        if c.mean > h.mean {
+                            better += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out.push(format!(
+        "Paper: SLDS segments better than the HMM. Here: {better} of {total} SLDS (order, S, engine) settings have a higher mean accuracy than the HMM with the same S."
+    ));
+    // 2. Accuracy vs S.
+    let mut parts = Vec::new();
+    for o in &p.orders {
+        for e in &p.engines {
+            let v: Vec<String> = p
+                .states
+                .iter()
+                .filter_map(|&st| {
+                    find(r, &format!("slds{o}"), st, e).map(|c| format!("{:.3}", c.mean))
+                })
+                .collect();
+            parts.push(format!("order {o} {e}: {}", v.join(" → ")));
+        }
+    }
+    let hv: Vec<String> = p
+        .states
+        .iter()
+        .filter_map(|&st| find(r, "hmm", st, "viterbi").map(|c| format!("{:.3}", c.mean)))
+        .collect();
+    parts.push(format!("HMM: {}", hv.join(" → ")));
+    out.push(format!(
+        "Paper: accuracy grows with the number of switching states. Here, mean accuracy for S = {:?}: {}.",
+        p.states,
+        parts.join("; ")
+    ));
+    // 3. Order.
+    if p.orders.len() >= 2 {
+        let mut up = 0;
+        let mut n = 0;
+        for &st in &p.states {
+            for e in &p.engines {
+                if let (Some(a), Some(b)) = (find(r, "slds1", st, e), find(r, "slds2", st, e)) {
+                    n += 1;
+                    if b.mean > a.mean {
+                        up += 1;
+                    }
+                }
+            }
+        }
+        out.push(format!(
+            "Paper: accuracy grows with the model order. Here: second order beats first order in {up} of {n} (S, engine) settings."
+        ));
+    }
+    // 4. Engines close.
+    let mut spread: f64 = 0.0;
+    for o in &p.orders {
+        for &st in &p.states {
+            let v: Vec<f64> = p
+                .engines
+                .iter()
+                .filter_map(|e| find(r, &format!("slds{o}"), st, e).map(|c| c.mean))
+                .collect();
+            if v.len() > 1 {
+                let mx = v.iter().cloned().fold(f64::MIN, f64::max);
+                let mn = v.iter().cloned().fold(f64::MAX, f64::min);
+                spread = spread.max(mx - mn);
+            }
+        }
+    }
+    out.push(format!(
+        "Paper: the three SLDS engines give very similar accuracies. Here: the largest spread of mean accuracy between engines at the same order and S is {spread:.3}."
+    ));
+    // 5. Viterbi fastest.
+    let fastest = r
+        .cost
+        .iter()
+        .filter(|c| c.infer_us_per_frame > 0.0)
+        .min_by(|a, b| a.infer_us_per_frame.total_cmp(&b.infer_us_per_frame));
+    if let Some(f) = fastest {
+        out.push(format!(
+            "Paper: Viterbi is the fastest. Here: the fastest segmentation engine is {} ({:.1} µs/frame; {}).",
+            f.engine,
+            f.infer_us_per_frame,
+            r.cost
+                .iter()
+                .map(|c| format!("{} {:.1}", c.engine, c.infer_us_per_frame))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
+    // 6. Prediction.
+    for &st in &p.states {
+        let h = r
+            .prediction
+            .iter()
+            .find(|q| q.kind == "hmm" && q.states == st);
+        let best = r
+            .prediction
+            .iter()
+            .filter(|q| q.kind != "hmm" && q.states == st)
+            .max_by(|a, b| a.loglik_per_frame.total_cmp(&b.loglik_per_frame));
+        if let (Some(h), Some(b)) = (h, best) {
+            out.push(format!(
+                "One-step prediction, S = {st}: HMM {:.2} nats/frame (RMSE {:.3}); best SLDS ({} learned with {}) {:.2} nats/frame (RMSE {:.3}).",
+                h.loglik_per_frame, h.rmse, b.kind, b.learned_with, b.loglik_per_frame, b.rmse
+            ));
+        }
+    }
+    out
+}
+
+/// Checks a written report: files exist; every accuracy is a mean of its
+/// per-splice values in [0, 1]; the example accuracies are recomputed from
+/// the stored labels, and flipping the truth changes them as it must.
+pub fn verify(out: &Path) -> Result<()> {
+    let report = std::fs::read_to_string(out.join("report.md")).context("reading report.md")?;
+    if report.len() < 500 {
+        bail!("report.md is suspiciously short ({} bytes)", report.len());
+    }
+    let text = std::fs::read_to_string(out.join("results.json")).context("reading results.json")?;
+    let v: serde_json::Value = serde_json::from_str(&text).context("parsing results.json")?;
+    let synthetic = v["synthetic"].as_bool().unwrap_or(true);
+    let first = report.lines().next().unwrap_or("");
+    if synthetic != first.contains("SYNTHETIC") {
+        bail!("report.md's first line does not state the data source correctly: {first:?}");
+    }
+    let cls = v["classification"]
+        .as_array()
+        .context("no classification table")?;
+    if cls.is_empty() {
+        bail!("empty classification table");
+    }
+    for c in cls {
+        let per: Vec<f64> = c["per_splice"]
+            .as_array()
+            .context("per_splice")?
+            .iter()
+            .filter_map(|x| x.as_f64())
+            .collect();
+        let mean = c["mean"].as_f64().context("mean")?;
+        if per.is_empty() || per.iter().any(|a| !(0.0..=1.0).contains(a)) {
+            bail!("bad per-splice accuracies in {c}");
+        }
+        let m = per.iter().sum::<f64>() / per.len() as f64;
+        if (m - mean).abs() > 1e-9 {
+            bail!("mean accuracy {mean} is not the mean of its splices ({m})");
+        }
+    }
+    let exs = v["examples"].as_array().context("no examples")?;
+    if exs.is_empty() {
+        bail!("no example splices");
+    }
+    for ex in exs {
+        let truth: Vec<usize> = ex["truth"]
+            .as_array()
+            .context("truth")?
+            .iter()
+            .filter_map(|x| x.as_u64().map(|u| u as usize))
+            .collect();
+        let labels = ex["labels"].as_array().context("labels")?;
+        let accs = ex["accuracy"].as_array().context("accuracy")?;
+        for (l, a) in labels.iter().zip(accs) {
+            let pred: Vec<usize> = l[1]
+                .as_array()
+                .context("labels")?
+                .iter()
+                .filter_map(|x| x.as_u64().map(|u| u as usize))
+                .collect();
+            let stored = a[1].as_f64().context("accuracy value")?;
+            let acc = frame_accuracy(&truth, &pred);
+            if (acc - stored).abs() > 1e-12 {
+                bail!("example accuracy {stored} does not match its labels ({acc})");
+            }
+            let flipped: Vec<usize> = truth.iter().map(|&t| 1 - t.min(1)).collect();
+            let fa = frame_accuracy(&flipped, &pred);
+            if (fa - (1.0 - acc)).abs() > 1e-12 {
+                bail!("accuracy does not respond to the labels");
+            }
+        }
+        let fig = ex["figure"].as_str().context("figure")?;
+        for ext in ["svg", "png"] {
+            let f = out.join(format!("{fig}.{ext}"));
+            let n = std::fs::metadata(&f)
+                .with_context(|| format!("missing figure {}", f.display()))?
+                .len();
+            if n < 1000 {
+                bail!("figure {} is nearly empty", f.display());
+            }
+        }
+    }
+    Ok(())
+}
