@@ -171,8 +171,8 @@ fn em_recovers_a_known_model_and_error_shrinks_with_data() {
     }
 }
 
-/// Viterbi and GPB2 as E-step give close models on well-separated data:
-/// max |ΔA| ≤ 0.05 and max |ΔZ| ≤ 0.02 between the two (regimes matched).
+/// Viterbi, GPB2 and variational as E-step give close models on well-separated
+/// data: max |ΔA| ≤ 0.05 and max |ΔZ| ≤ 0.02 against GPB2 (regimes matched).
 #[test]
 fn engines_as_e_step_agree_on_separated_data() {
     let tru = truth(1);
@@ -184,14 +184,16 @@ fn engines_as_e_step_agree_on_separated_data() {
     let v = fit(init.clone(), &views(&d), &em_cfg("viterbi"))
         .unwrap()
         .model;
-    let (ea, _, ez) = errors(&v, &g);
-    eprintln!("viterbi vs gpb2: dA {ea}, dZ {ez}");
-    assert!(
-        ea <= 0.05 && ez <= 0.02,
-        "viterbi vs gpb2: dA {ea}, dZ {ez}"
-    );
-    // both close to the truth too
-    assert!(errors(&v, &tru).0 < 0.08);
+    let q = fit(init.clone(), &views(&d), &em_cfg("variational"))
+        .unwrap()
+        .model;
+    for (name, m) in [("viterbi", &v), ("variational", &q)] {
+        let (ea, _, ez) = errors(m, &g);
+        eprintln!("{name} vs gpb2: dA {ea}, dZ {ez}");
+        assert!(ea <= 0.05 && ez <= 0.02, "{name} vs gpb2: dA {ea}, dZ {ez}");
+        // close to the truth too
+        assert!(errors(m, &tru).0 < 0.08, "{name}: {:?}", errors(m, &tru));
+    }
 }
 
 #[test]
