@@ -23,6 +23,12 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// Eigenvalue floor on `Q_i` and `R` in standardised units (a standard
+/// deviation of 1 % of the channel's), stated in the report.
+const COV_FLOOR: f64 = 1e-4;
+/// Dirichlet pseudo-count added to every transition count in the M-step.
+const DIRICHLET_ALPHA: f64 = 1.0;
+
 /// `(model kind, states, engine)`.
 type Key = (String, usize, String);
 
@@ -624,10 +630,14 @@ fn learn_class(
             let mut icfg = InitConfig::new(*s, *order);
             icfg.hmm_max_iter = plan.hmm_iters;
             icfg.seed = seed.wrapping_add(17 * *s as u64 + c as u64);
+            icfg.cov_floor = COV_FLOOR;
             let (m0, _) = init_from_hmm(seqs, &icfg).map_err(|e| {
                 anyhow::anyhow!("fold {fold} {} SLDS{order} S={s} init: {e}", class_name(c))
             })?;
             let cfg = EmConfig::paper(engine(en)?)
+                .learn_bias(true)
+                .cov_floor(COV_FLOOR)
+                .dirichlet_alpha(DIRICHLET_ALPHA)
                 .max_iter(plan.em_iters)
                 .tol(1e-5)
                 .progress(Progress::Never)

@@ -72,7 +72,7 @@ fn markdown(r: &Results) -> String {
     let p = &r.plan;
     let _ = writeln!(
         s,
-        "Setup: per class (walk, jog/run) an HMM (full covariance, k-means++ start, Baum–Welch ≤ {} iterations) and SLDS of order {:?} with S ∈ {:?} switching states, started from the HMM's Viterbi segmentation (least squares per regime) and refined by EM (≤ {} iterations, the paper's setting: C = I fixed, A, b, Q, R, x₀, Z, π₀ learned) with each of the E-step engines {:?}. Data are standardised per channel with the training set's mean and deviation. Composite walk⊕jog models leave a block with probability ε = {}. Splits are held out by subject ({} fold(s)).\n",
+        "Setup: per class (walk, jog/run) an HMM (full covariance, k-means++ start, Baum–Welch ≤ {} iterations) and SLDS of order {:?} with S ∈ {:?} switching states, started from the HMM's Viterbi segmentation (least squares per regime) and refined by EM (≤ {} iterations, the paper's setting: C = I fixed, A, Q, R, x₀, Z, π₀ learned, plus a per-regime bias b; eigenvalue floor 1e-4 on Q and R, Dirichlet pseudo-count 1 on Z) with each of the E-step engines {:?}. Data are standardised per channel with the training set's mean and deviation. Composite walk⊕jog models leave a block with probability ε = {}. Splits are held out by subject ({} fold(s)).\n",
         p.hmm_iters, p.orders, p.states, p.em_iters, p.engines, p.eps, p.folds
     );
     for f in &r.folds {
