@@ -107,7 +107,14 @@ fn test(root: &Path, rest: &[String]) -> Result<()> {
     })?;
     step("cargo clippy --workspace --all-targets -- -D warnings", {
         let mut c = cargo();
-        c.args(["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"]);
+        c.args([
+            "clippy",
+            "--workspace",
+            "--all-targets",
+            "--",
+            "-D",
+            "warnings",
+        ]);
         c
     })?;
     step("cargo test --workspace", {
@@ -172,10 +179,7 @@ fn ensure_blas() -> Result<()> {
         .output()
         .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
         .unwrap_or(false);
-    let has_apt = Command::new("apt-get")
-        .arg("--version")
-        .output()
-        .is_ok();
+    let has_apt = Command::new("apt-get").arg("--version").output().is_ok();
     if is_root && has_apt {
         println!("xtask: libopenblas-dev not found; installing it with apt-get");
         let mut up = Command::new("apt-get");
