@@ -20,6 +20,9 @@
 //! # Ok(()) }
 //! ```
 
+// Index loops over several parallel row-major buffers mirror the matrix formulas.
+#![allow(clippy::needless_range_loop)]
+
 pub mod experiment;
 mod linalg;
 pub mod measure;
