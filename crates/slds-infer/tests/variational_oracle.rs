@@ -23,7 +23,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use slds_infer::testing::random_model;
-use slds_infer::{Engine, Gpb2Config, SldsModel, VariationalConfig, VariationalInit};
+use slds_infer::{EmissionSpec, Engine, Gpb2Config, SldsModel, VariationalConfig, VariationalInit};
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
@@ -75,9 +75,10 @@ fn emis_map(
     model: &SldsModel,
     y: ArrayView2<f64>,
     tt: usize,
+    i: usize,
 ) -> Option<(Array2<f64>, Array1<f64>, Array2<f64>)> {
     let (n, p, dd) = dims(model, y.nrows());
-    let em = model.emission.get(0);
+    let em = model.emission.get(i);
     let obs: Vec<usize> = (0..y.ncols()).filter(|&k| !y[[tt, k]].is_nan()).collect();
     if obs.is_empty() {
         return None;
@@ -140,10 +141,20 @@ fn oracle_qx(model: &SldsModel, y: ArrayView2<f64>, w: ArrayView2<f64>) -> Dense
         }
     }
     for tt in 0..t {
-        if let Some((g, e, r)) = emis_map(model, y, tt) {
-            let rinv = spd_solve(&r, &Array2::eye(r.nrows()));
-            j = j + g.t().dot(&rinv).dot(&g);
-            h = h + g.t().dot(&rinv.dot(&e));
+        for i in 0..s {
+            // a shared emission enters once, a per-regime one weighted by w_t[i]
+            let wi = if per_regime(model) {
+                w[[tt, i]]
+            } else if i == 0 {
+                1.0
+            } else {
+                continue;
+            };
+            if let Some((g, e, r)) = emis_map(model, y, tt, i) {
+                let rinv = spd_solve(&r, &Array2::eye(r.nrows()));
+                j = j + wi * g.t().dot(&rinv).dot(&g);
+                h = h + wi * g.t().dot(&rinv.dot(&e));
+            }
         }
     }
     let cov = spd_solve(&j, &Array2::eye(dd));
@@ -151,8 +162,20 @@ fn oracle_qx(model: &SldsModel, y: ArrayView2<f64>, w: ArrayView2<f64>) -> Dense
     DenseQx { mean, cov, prec: j }
 }
 
-/// `E_{Q_X}[log p(x-dynamics at t | s_t = i)]` (T × S); the optimal `log q`.
-fn oracle_logq(model: &SldsModel, t: usize, m: &Array1<f64>, cov: &Array2<f64>) -> Array2<f64> {
+fn per_regime(model: &SldsModel) -> bool {
+    matches!(model.emission, EmissionSpec::PerRegime(_))
+}
+
+/// `E_{Q_X}[log p(dynamics at t | s_t = i)]` (T × S), plus the emission at `t`
+/// when it is per regime; the optimal `log q` (a shared emission would only
+/// add a constant per `t`).
+fn oracle_logq(
+    model: &SldsModel,
+    y: ArrayView2<f64>,
+    m: &Array1<f64>,
+    cov: &Array2<f64>,
+) -> Array2<f64> {
+    let t = y.nrows();
     let s = model.num_regimes();
     let mut lq = Array2::zeros((t, s));
     let e0 = sel_z0(model, t);
@@ -162,6 +185,13 @@ fn oracle_logq(model: &SldsModel, t: usize, m: &Array1<f64>, cov: &Array2<f64>) 
         for tt in 1..t {
             let d = &model.dynamics[i];
             lq[[tt, i]] = exp_log_gauss(&dyn_map(model, i, tt, t), &d.b, &d.q, m, cov);
+        }
+        if per_regime(model) {
+            for tt in 0..t {
+                if let Some((g, e, r)) = emis_map(model, y, tt, i) {
+                    lq[[tt, i]] += exp_log_gauss(&g, &e, &r, m, cov);
+                }
+            }
         }
     }
     lq
@@ -226,7 +256,7 @@ fn oracle_elbo(
     let t = y.nrows();
     let s = model.num_regimes();
     // per-(t, i) expected dynamics log densities, independent of the path
-    let e = oracle_logq(model, t, m, cov);
+    let e = oracle_logq(model, y, m, cov);
     let (ps, pr) = qs_probs(model, logq);
     let mut val = 0.0;
     for (p, &q) in ps.iter().zip(&pr) {
@@ -237,9 +267,11 @@ fn oracle_elbo(
         val += q * (lj - q.ln());
     }
     let _ = s;
-    for tt in 0..t {
-        if let Some((g, ee, r)) = emis_map(model, y, tt) {
-            val += exp_log_gauss(&g, &ee, &r, m, cov);
+    if !per_regime(model) {
+        for tt in 0..t {
+            if let Some((g, ee, r)) = emis_map(model, y, tt, 0) {
+                val += exp_log_gauss(&g, &ee, &r, m, cov);
+            }
         }
     }
     let dd = m.len() as f64;
@@ -247,8 +279,23 @@ fn oracle_elbo(
 }
 
 fn setup(seed: u64, n: usize, order: usize, t: usize) -> (SldsModel, Array2<f64>) {
+    setup_em(seed, n, order, t, false)
+}
+
+/// Random model; with `per = true` regime 1 gets its own `C, d, R`.
+fn setup_em(seed: u64, n: usize, order: usize, t: usize, per: bool) -> (SldsModel, Array2<f64>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let model = random_model(&mut rng, 2, n, 2, order, 1.0);
+    let mut model = random_model(&mut rng, 2, n, 2, order, 1.0);
+    if per {
+        let e0 = model.emission.get(0).clone();
+        let mut e1 = e0.clone();
+        e1.c.mapv_inplace(|v| 0.7 * v + 0.3 * randn(&mut rng));
+        e1.d.mapv_inplace(|v| v + 0.5 * randn(&mut rng));
+        e1.r = &e1.r * 1.7 + Array2::<f64>::eye(2) * 0.05;
+        e1.r[[0, 1]] += 0.03;
+        e1.r[[1, 0]] += 0.03;
+        model.emission = EmissionSpec::PerRegime(vec![e0, e1]);
+    }
     let mut y = model.sample(t, &mut rng).y;
     y[[1, 0]] = f64::NAN; // partly missing
     if t > 3 {
@@ -294,14 +341,16 @@ fn max_abs(a: &Array2<f64>, b: &Array2<f64>) -> f64 {
 /// (a) + (b): every sweep's reported ELBO, `Q_X` and `w` against the oracle.
 #[test]
 fn every_sweep_matches_the_bruteforce_elbo_and_coordinate_optima() {
-    for (seed, n, order, t) in [
-        (1u64, 1, 1, 5),
-        (2, 2, 1, 5),
-        (3, 1, 2, 5),
-        (4, 2, 2, 4),
-        (5, 2, 1, 6),
+    for (seed, n, order, t, per) in [
+        (1u64, 1, 1, 5, false),
+        (2, 2, 1, 5, false),
+        (3, 1, 2, 5, false),
+        (4, 2, 2, 4, false),
+        (5, 2, 1, 6, false),
+        (6, 2, 1, 5, true),
+        (7, 1, 2, 5, true),
     ] {
-        let (model, y) = setup(seed, n, order, t);
+        let (model, y) = setup_em(seed, n, order, t, per);
         for init in [VariationalInit::Uniform, VariationalInit::Gpb2] {
             let mut w_prev = initial_w(&model, y.view(), init);
             for k in 1..=6 {
@@ -324,7 +373,7 @@ fn every_sweep_matches_the_bruteforce_elbo_and_coordinate_optima() {
                         }
                     }
                 }
-                let lq = oracle_logq(&model, t, &qx.mean, &qx.cov);
+                let lq = oracle_logq(&model, y.view(), &qx.mean, &qx.cov);
                 let w = qs_marginals(&model, &lq);
                 let dw = max_abs(&w, &post.switch_marginals);
                 assert!(dw < 1e-9, "seed {seed} sweep {k}: w off by {dw}");
@@ -352,16 +401,17 @@ fn randn(rng: &mut impl Rng) -> f64 {
 #[test]
 fn fixed_point_is_stationary_in_all_parameters() {
     let mut rng = ChaCha8Rng::seed_from_u64(99);
-    for (seed, n, order, t) in [
-        (11u64, 1, 1, 5),
-        (12, 2, 1, 5),
-        (13, 1, 2, 5),
-        (14, 2, 1, 4),
+    for (seed, n, order, t, per) in [
+        (11u64, 1, 1, 5, false),
+        (12, 2, 1, 5, false),
+        (13, 1, 2, 5, false),
+        (14, 2, 1, 4, false),
+        (15, 2, 1, 5, true),
     ] {
-        let (model, y) = setup(seed, n, order, t);
+        let (model, y) = setup_em(seed, n, order, t, per);
         let post = run(&model, y.view(), VariationalInit::Gpb2, 2000, 1e-14);
         let qx = oracle_qx(&model, y.view(), post.switch_marginals.view());
-        let lq = oracle_logq(&model, t, &qx.mean, &qx.cov);
+        let lq = oracle_logq(&model, y.view(), &qx.mean, &qx.cov);
         let f0 = oracle_elbo(&model, y.view(), &lq, &qx.mean, &qx.cov);
         assert!(
             (f0 - post.objective).abs() < 1e-8 * f0.abs().max(1.0),
@@ -427,12 +477,11 @@ fn oracle_ascent(
     w0: Array2<f64>,
     sweeps: usize,
 ) -> (f64, Array2<f64>) {
-    let t = y.nrows();
     let mut w = w0;
     let mut last = f64::NEG_INFINITY;
     for _ in 0..sweeps {
         let qx = oracle_qx(model, y, w.view());
-        let lq = oracle_logq(model, t, &qx.mean, &qx.cov);
+        let lq = oracle_logq(model, y, &qx.mean, &qx.cov);
         w = qs_marginals(model, &lq);
         let e = oracle_elbo(model, y, &lq, &qx.mean, &qx.cov);
         assert!(e >= last - 1e-9, "oracle ascent decreased");
@@ -599,4 +648,34 @@ fn t12_gaps_by_start() {
         "T=12 mean gaps: default {:.4} gpb2 {:.4} hmm {:.4} uniform {:.4} best {:.4}",
         sums[0], sums[1], sums[2], sums[3], sums[4]
     );
+}
+
+/// The size of the mean-field gap on the §6 experiment as the regimes separate
+/// (GPB2 start, engine versus exact): it is a property of the models, shrinking
+/// as the exact switch posterior becomes nearly deterministic.
+#[test]
+fn gap_shrinks_with_regime_separation() {
+    use slds_infer::ExactConfig;
+    let mut means = vec![];
+    for sep in [1.0, 2.0, 4.0] {
+        let (mut gap, mut tvs) = (vec![], 0.0);
+        for seed in 0..20u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(300 + seed);
+            let model = random_model(&mut rng, 2, 2, 2, 1, sep);
+            let mut y = model.sample(8, &mut rng).y;
+            y[[2, 0]] = f64::NAN;
+            let ex = ExactConfig::default().infer(&model, y.view()).unwrap();
+            let vb = run(&model, y.view(), VariationalInit::Gpb2, 200, 1e-10);
+            gap.push(ex.objective - vb.objective);
+            tvs += tv(&vb.switch_marginals, &ex.switch_marginals) / 20.0;
+        }
+        let mean = gap.iter().sum::<f64>() / 20.0;
+        gap.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        println!(
+            "separation {sep}: gap median {:.4} mean {mean:.4}, TV mean {tvs:.4}",
+            0.5 * (gap[9] + gap[10])
+        );
+        means.push(mean);
+    }
+    assert!(means[2] < means[0], "{means:?}");
 }
