@@ -196,3 +196,16 @@ pub fn matvec_slice(a: &[f64], x: &[f64], y: &mut [f64], r: usize, c: usize) {
         y[i] = s;
     }
 }
+
+/// `out += w · a bᵀ` for `a: r`, `b: c`, `out: r × c`.
+#[inline(always)]
+pub fn add_outer_slice(out: &mut [f64], w: f64, a: &[f64], b: &[f64]) {
+    let nb = b.len();
+    for (i, &ai) in a.iter().enumerate() {
+        let f = w * ai;
+        let row = &mut out[i * nb..(i + 1) * nb];
+        for j in 0..nb {
+            row[j] += f * b[j];
+        }
+    }
+}

@@ -166,6 +166,7 @@ fn predict_impl<const K: usize>(
     m: &[f64],
     p: &[f64],
     a: &[f64],
+    at_pre: Option<&[f64]>,
     b: &[f64],
     q: &[f64],
     n: usize,
@@ -179,9 +180,16 @@ fn predict_impl<const K: usize>(
         mp[i] += b[i];
     }
     let nn = n * n;
-    dense::transpose_slice(a, n, n, &mut sc.at[..nn]);
-    dense::matmul_slice(p, &sc.at[..nn], &mut sc.t2[..nn], n, n, n);
-    dense::matmul_slice(a, &sc.t2[..nn], pp, n, n, n);
+    let Scratch { at: atb, t2, .. } = sc;
+    let at: &[f64] = match at_pre {
+        Some(x) => &x[..nn],
+        None => {
+            dense::transpose_slice(a, n, n, &mut atb[..nn]);
+            &atb[..nn]
+        }
+    };
+    dense::matmul_slice(p, at, &mut t2[..nn], n, n, n);
+    dense::matmul_slice(a, &t2[..nn], pp, n, n, n);
     for i in 0..nn {
         pp[i] += q[i];
     }
@@ -196,6 +204,7 @@ fn update_impl<const K: usize, const L: usize>(
     pp: &[f64],
     y: &[f64],
     c: &[f64],
+    ct_pre: Option<&[f64]>,
     d: &[f64],
     r: &[f64],
     n: usize,
@@ -227,7 +236,13 @@ fn update_impl<const K: usize, const L: usize>(
     }
     // U = C P⁻, S = U Cᵀ + R
     dense::matmul_slice(c, pp, u, mo, n, n);
-    dense::transpose_slice(c, mo, n, ct);
+    let ct: &[f64] = match ct_pre {
+        Some(x) => &x[..n * mo],
+        None => {
+            dense::transpose_slice(c, mo, n, ct);
+            ct
+        }
+    };
     dense::matmul_slice(u, ct, s, mo, n, mo);
     for i in 0..mo * mo {
         s[i] += r[i];
@@ -268,6 +283,7 @@ pub(crate) fn update_raw(
     pp: &[f64],
     y: &[f64],
     c: &[f64],
+    ct_pre: Option<&[f64]>,
     d: &[f64],
     r: &[f64],
     n: usize,
@@ -279,7 +295,7 @@ pub(crate) fn update_raw(
     sc.ensure(n, m);
     let nobs = y[..m].iter().filter(|v| !v.is_nan()).count();
     if nobs == m {
-        return update_core(mp, pp, y, c, d, r, n, m, m_out, p_out, sc);
+        return update_core(mp, pp, y, c, ct_pre, d, r, n, m, m_out, p_out, sc);
     }
     if nobs == 0 {
         m_out[..n].copy_from_slice(&mp[..n]);
@@ -308,7 +324,7 @@ pub(crate) fn update_raw(
         }
         k += 1;
     }
-    let res = update_core(mp, pp, &yg, &cg, &dg, &rg, n, nobs, m_out, p_out, sc);
+    let res = update_core(mp, pp, &yg, &cg, None, &dg, &rg, n, nobs, m_out, p_out, sc);
     sc.cg = cg;
     sc.dg = dg;
     sc.rg = rg;
@@ -451,7 +467,7 @@ macro_rules! multiversion {
 multiversion!(
     /// Predict on row-major slices (see [`predict_into`]).
     pub(crate) fn predict_raw / predict_generic / predict_avx2 => predict_impl(
-        m: &[f64], p: &[f64], a: &[f64], b: &[f64], q: &[f64], n: usize,
+        m: &[f64], p: &[f64], a: &[f64], at_pre: Option<&[f64]>, b: &[f64], q: &[f64], n: usize,
         mp: &mut [f64], pp: &mut [f64], sc: &mut Scratch) -> (); n = n
 );
 
@@ -464,6 +480,7 @@ fn update_sq<const K: usize>(
     pp: &[f64],
     y: &[f64],
     c: &[f64],
+    ct_pre: Option<&[f64]>,
     d: &[f64],
     r: &[f64],
     n: usize,
@@ -473,16 +490,16 @@ fn update_sq<const K: usize>(
     sc: &mut Scratch,
 ) -> Result<f64, GaussError> {
     if K != 0 && mo == K {
-        update_impl::<K, K>(mp, pp, y, c, d, r, n, mo, m_out, p_out, sc)
+        update_impl::<K, K>(mp, pp, y, c, ct_pre, d, r, n, mo, m_out, p_out, sc)
     } else {
-        update_impl::<K, 0>(mp, pp, y, c, d, r, n, mo, m_out, p_out, sc)
+        update_impl::<K, 0>(mp, pp, y, c, ct_pre, d, r, n, mo, m_out, p_out, sc)
     }
 }
 
 multiversion!(
     /// Fully observed update on row-major slices.
     fn update_core / update_generic / update_avx2 => update_sq(
-        mp: &[f64], pp: &[f64], y: &[f64], c: &[f64], d: &[f64], r: &[f64], n: usize, mo: usize,
+        mp: &[f64], pp: &[f64], y: &[f64], c: &[f64], ct_pre: Option<&[f64]>, d: &[f64], r: &[f64], n: usize, mo: usize,
         m_out: &mut [f64], p_out: &mut [f64], sc: &mut Scratch) -> Result<f64, GaussError>; n = n
 );
 
@@ -527,7 +544,7 @@ pub fn predict_into(
     let bs = as_slice_or_stage(b, b3);
     let qs = as_slice_or_stage(q, b4);
     with_out2!(m_pred, b5, n, |mo| with_out2!(p_pred, b6, n * n, |po| {
-        predict_raw(ms, ps, as_, bs, qs, n, mo, po, sc)
+        predict_raw(ms, ps, as_, None, bs, qs, n, mo, po, sc)
     }));
     Ok(())
 }
@@ -574,7 +591,7 @@ pub fn update_into(
     let ds = as_slice_or_stage(d, b4);
     let rs = as_slice_or_stage(r, b5);
     with_out2!(m, b6, n, |mo| with_out2!(p, b7, n * n, |po| update_raw(
-        mps, pps, ys, cs, ds, rs, n, md, mo, po, sc
+        mps, pps, ys, cs, None, ds, rs, n, md, mo, po, sc
     )))
 }
 
@@ -694,5 +711,191 @@ pub fn collapse_into(
             p[[j, i]] = p[[i, j]];
         }
     }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------
+// public slice kernels (no ndarray views, for engines that keep their own
+// row-major buffers, e.g. the SLDS engines of `slds-infer`)
+
+fn check_len(param: &str, s: &[f64], need: usize) -> Result<(), GaussError> {
+    if s.len() < need {
+        return Err(shape_err(param, &[need], &[s.len()]));
+    }
+    Ok(())
+}
+
+/// [`predict_into`] on row-major slices: `m_pred = A m + b`,
+/// `p_pred = A p Aᵀ + q` (symmetrised), state dimension `n`.
+///
+/// `a_t`, if given, is the precomputed transpose `Aᵀ` (row-major `n × n`);
+/// engines that apply the same `A` many times pass it to skip the per-call
+/// transpose (the result is bit-identical). Slices may be longer than
+/// needed (only the leading `n` / `n²` entries are used). Errors:
+/// `ShapeMismatch` naming a slice that is too short. Does not allocate once
+/// `ws` is large enough.
+#[allow(clippy::too_many_arguments)]
+pub fn predict_slice(
+    m: &[f64],
+    p: &[f64],
+    a: &[f64],
+    a_t: Option<&[f64]>,
+    b: &[f64],
+    q: &[f64],
+    n: usize,
+    m_pred: &mut [f64],
+    p_pred: &mut [f64],
+    ws: &mut KalmanWorkspace,
+) -> Result<(), GaussError> {
+    let nn = n * n;
+    check_len("m", m, n)?;
+    check_len("p", p, nn)?;
+    check_len("a", a, nn)?;
+    if let Some(at) = a_t {
+        check_len("a_t", at, nn)?;
+    }
+    check_len("b", b, n)?;
+    check_len("q", q, nn)?;
+    check_len("m_pred", m_pred, n)?;
+    check_len("p_pred", p_pred, nn)?;
+    ws.sc.ensure(n, 0);
+    predict_raw(m, p, a, a_t, b, q, n, m_pred, p_pred, &mut ws.sc);
+    Ok(())
+}
+
+/// [`update_into`] on row-major slices (NaN entries of `y` are missing),
+/// state dimension `n`, observation dimension `y.len()`; returns the
+/// log-likelihood increment.
+///
+/// `c_t`, if given, is the precomputed transpose `Cᵀ` (row-major
+/// `n × M`), used when every entry of `y` is observed (bit-identical
+/// result). Slices may be longer than needed. Errors: `ShapeMismatch`,
+/// `InnovationNotPositiveDefinite` (`step: None`, pivot among the observed
+/// rows). Does not allocate once `ws` is large enough.
+#[allow(clippy::too_many_arguments)]
+pub fn update_slice(
+    m_pred: &[f64],
+    p_pred: &[f64],
+    y: &[f64],
+    c: &[f64],
+    c_t: Option<&[f64]>,
+    d: &[f64],
+    r: &[f64],
+    n: usize,
+    m: &mut [f64],
+    p: &mut [f64],
+    ws: &mut KalmanWorkspace,
+) -> Result<f64, GaussError> {
+    let nn = n * n;
+    let md = y.len();
+    check_len("m_pred", m_pred, n)?;
+    check_len("p_pred", p_pred, nn)?;
+    check_len("c", c, md * n)?;
+    if let Some(ct) = c_t {
+        check_len("c_t", ct, md * n)?;
+    }
+    check_len("d", d, md)?;
+    check_len("r", r, md * md)?;
+    check_len("m", m, n)?;
+    check_len("p", p, nn)?;
+    update_raw(m_pred, p_pred, y, c, c_t, d, r, n, md, m, p, &mut ws.sc)
+}
+
+/// [`rts_step_into`] on row-major slices, state dimension `n`.
+///
+/// Slices may be longer than needed. Errors: `ShapeMismatch`,
+/// `PredictedNotPositiveDefinite` (`step: None`). Does not allocate once
+/// `ws` is large enough.
+#[allow(clippy::too_many_arguments)]
+pub fn rts_slice(
+    m_filt: &[f64],
+    p_filt: &[f64],
+    a_next: &[f64],
+    m_pred_next: &[f64],
+    p_pred_next: &[f64],
+    m_smooth_next: &[f64],
+    p_smooth_next: &[f64],
+    n: usize,
+    m_smooth: &mut [f64],
+    p_smooth: &mut [f64],
+    cross: &mut [f64],
+    ws: &mut KalmanWorkspace,
+) -> Result<(), GaussError> {
+    let nn = n * n;
+    check_len("m_filt", m_filt, n)?;
+    check_len("p_filt", p_filt, nn)?;
+    check_len("a_next", a_next, nn)?;
+    check_len("m_pred_next", m_pred_next, n)?;
+    check_len("p_pred_next", p_pred_next, nn)?;
+    check_len("m_smooth_next", m_smooth_next, n)?;
+    check_len("p_smooth_next", p_smooth_next, nn)?;
+    check_len("m_smooth", m_smooth, n)?;
+    check_len("p_smooth", p_smooth, nn)?;
+    check_len("cross", cross, nn)?;
+    ws.sc.ensure(n, 0);
+    rts_raw(
+        m_filt,
+        p_filt,
+        a_next,
+        m_pred_next,
+        p_pred_next,
+        m_smooth_next,
+        p_smooth_next,
+        n,
+        m_smooth,
+        p_smooth,
+        cross,
+        &mut ws.sc,
+    )
+}
+
+/// Moment matching on row-major slices (see [`collapse_into`]): `weights`
+/// (length `K`), `means: K × n`, `covs: K × n × n`, output `m: n`,
+/// `p: n × n` (symmetrised).
+///
+/// Unlike [`collapse_into`] the weights are used as given (not validated
+/// nor renormalised; the caller guarantees they are non-negative and sum
+/// to 1) and zero weights are skipped, so that a zero-weight component may
+/// hold any finite placeholder. Errors: `ShapeMismatch`. Does not allocate.
+pub fn collapse_slice(
+    weights: &[f64],
+    means: &[f64],
+    covs: &[f64],
+    n: usize,
+    m: &mut [f64],
+    p: &mut [f64],
+) -> Result<(), GaussError> {
+    let k = weights.len();
+    check_len("means", means, k * n)?;
+    check_len("covs", covs, k * n * n)?;
+    check_len("m", m, n)?;
+    check_len("p", p, n * n)?;
+    m[..n].fill(0.0);
+    p[..n * n].fill(0.0);
+    for (kk, &w) in weights.iter().enumerate() {
+        if w == 0.0 {
+            continue;
+        }
+        let mk = &means[kk * n..(kk + 1) * n];
+        for i in 0..n {
+            m[i] += w * mk[i];
+        }
+    }
+    for (kk, &w) in weights.iter().enumerate() {
+        if w == 0.0 {
+            continue;
+        }
+        let mk = &means[kk * n..(kk + 1) * n];
+        let pk = &covs[kk * n * n..(kk + 1) * n * n];
+        for i in 0..n {
+            let di = mk[i] - m[i];
+            let row = &mut p[i * n..(i + 1) * n];
+            let pr = &pk[i * n..(i + 1) * n];
+            for j in 0..n {
+                row[j] += w * (pr[j] + di * (mk[j] - m[j]));
+            }
+        }
+    }
+    dense::symmetrise_slice(p, n);
     Ok(())
 }

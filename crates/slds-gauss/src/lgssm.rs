@@ -6,6 +6,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
+use crate::dense;
 use crate::error::{shape_err, GaussError};
 use crate::gaussian::{
     check_finite1, check_finite2, check_spd, check_square, psd_factor, Gaussian,
@@ -485,6 +486,12 @@ impl Lgssm {
         let mut sc = Scratch::new(n, mdim);
         let mut ybuf = vec![0.0; mdim];
         let mut ll = 0.0;
+        // transposes of A and C, recomputed only when the matrix changes
+        // (once per run for a time-invariant model)
+        let mut at = vec![0.0; nn];
+        let mut at_of: *const f64 = std::ptr::null();
+        let mut ct = vec![0.0; n * mdim];
+        let mut ct_of: *const f64 = std::ptr::null();
         {
             let fm = means.as_slice_mut().expect("owned");
             let fp = covs.as_slice_mut().expect("owned");
@@ -502,10 +509,16 @@ impl Lgssm {
             for t in 0..t_len {
                 if t > 0 {
                     let d = self.dynamics_at(t).expect("length checked");
+                    let a = d.a.as_slice().expect("std");
+                    if a.as_ptr() != at_of {
+                        dense::transpose_slice(a, n, n, &mut at);
+                        at_of = a.as_ptr();
+                    }
                     predict_raw(
                         &fm[(t - 1) * n..t * n],
                         &fp[(t - 1) * nn..t * nn],
-                        d.a.as_slice().expect("std"),
+                        a,
+                        Some(&at),
                         d.b.as_slice().expect("std"),
                         d.q.as_slice().expect("std"),
                         n,
@@ -518,11 +531,17 @@ impl Lgssm {
                 for (o, v) in ybuf.iter_mut().zip(y.row(t).iter()) {
                     *o = *v;
                 }
+                let c = e.c.as_slice().expect("std");
+                if c.as_ptr() != ct_of {
+                    dense::transpose_slice(c, mdim, n, &mut ct);
+                    ct_of = c.as_ptr();
+                }
                 ll += update_raw(
                     &pm[t * n..(t + 1) * n],
                     &pp[t * nn..(t + 1) * nn],
                     &ybuf,
-                    e.c.as_slice().expect("std"),
+                    c,
+                    Some(&ct),
                     e.d.as_slice().expect("std"),
                     e.r.as_slice().expect("std"),
                     n,
@@ -599,7 +618,57 @@ impl Lgssm {
     /// Kalman filter followed by the RTS smoother.
     pub fn smooth(&self, y: ArrayView2<f64>) -> Result<SmootherResult, GaussError> {
         let f = self.filter(y)?;
-        self.smooth_filtered(&f)
+        // smooth in place in the filter's buffers (no copy of the T × N × N
+        // filtered covariances): step t reads the filtered moments of t
+        // (staged into small buffers) and overwrites them with the smoothed.
+        let FilterResult {
+            mut means,
+            mut covs,
+            pred_means,
+            pred_covs,
+            log_likelihood,
+        } = f;
+        let (t_len, n) = means.dim();
+        let nn = n * n;
+        let mut cross = Array3::<f64>::zeros((t_len - 1, n, n));
+        let mut sc = Scratch::new(n, 0);
+        let mut mf = vec![0.0; n];
+        let mut pf = vec![0.0; nn];
+        {
+            let pm = pred_means.as_slice().expect("owned");
+            let pp = pred_covs.as_slice().expect("owned");
+            let sm = means.as_slice_mut().expect("owned");
+            let sp = covs.as_slice_mut().expect("owned");
+            let cr = cross.as_slice_mut().expect("owned");
+            for t in (0..t_len.saturating_sub(1)).rev() {
+                let d = self.dynamics_at(t + 1).expect("length checked");
+                let (sm_lo, sm_hi) = sm.split_at_mut((t + 1) * n);
+                let (sp_lo, sp_hi) = sp.split_at_mut((t + 1) * nn);
+                mf.copy_from_slice(&sm_lo[t * n..]);
+                pf.copy_from_slice(&sp_lo[t * nn..]);
+                rts_raw(
+                    &mf,
+                    &pf,
+                    d.a.as_slice().expect("std"),
+                    &pm[(t + 1) * n..(t + 2) * n],
+                    &pp[(t + 1) * nn..(t + 2) * nn],
+                    &sm_hi[..n],
+                    &sp_hi[..nn],
+                    n,
+                    &mut sm_lo[t * n..],
+                    &mut sp_lo[t * nn..],
+                    &mut cr[t * nn..(t + 1) * nn],
+                    &mut sc,
+                )
+                .map_err(|err| err.at_step(t + 1))?;
+            }
+        }
+        Ok(SmootherResult {
+            means,
+            covs,
+            cross_covs: cross,
+            log_likelihood,
+        })
     }
 
     /// Draw `(x, y)` of length `t` (`t × N`, `t × M`). Errors: `InvalidLength`
@@ -717,6 +786,7 @@ impl<'a> StreamingFilter<'a> {
                 m,
                 p,
                 d.a.as_slice().expect("std"),
+                None,
                 d.b.as_slice().expect("std"),
                 d.q.as_slice().expect("std"),
                 n,
@@ -735,6 +805,7 @@ impl<'a> StreamingFilter<'a> {
             pp,
             &self.ybuf,
             e.c.as_slice().expect("std"),
+            None,
             e.d.as_slice().expect("std"),
             e.r.as_slice().expect("std"),
             n,

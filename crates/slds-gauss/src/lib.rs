@@ -5,7 +5,10 @@
 //! - [`Gaussian`]: a validated multivariate normal with its Cholesky factor;
 //! - allocation-free Kalman kernels on caller buffers: [`predict_into`],
 //!   [`update_into`] (NaN = missing observation entry), [`rts_step_into`],
-//!   [`collapse_into`], with a reusable [`KalmanWorkspace`];
+//!   [`collapse_into`], with a reusable [`KalmanWorkspace`], and their
+//!   row-major slice forms [`predict_slice`] / [`update_slice`] /
+//!   [`rts_slice`] / [`collapse_slice`] (optionally with precomputed
+//!   transposes `Aᵀ`, `Cᵀ`) for engines that keep their own buffers;
 //! - the time-varying linear-Gaussian state-space model [`Lgssm`] with batch
 //!   [`Lgssm::filter`] / [`Lgssm::smooth`], sampling, and an O(1)-memory
 //!   [`StreamingFilter`];
@@ -42,7 +45,8 @@ pub use gaussian::{
     cholesky_into, psd_factor, Gaussian, LN_2PI, SYMMETRY_TOL,
 };
 pub use kalman::{
-    collapse_into, predict_into, rts_step_into, update_into, KalmanWorkspace, WEIGHT_SUM_TOL,
+    collapse_into, collapse_slice, predict_into, predict_slice, rts_slice, rts_step_into,
+    update_into, update_slice, KalmanWorkspace, WEIGHT_SUM_TOL,
 };
 pub use lgssm::{
     Dynamics, DynamicsSeq, Emission, EmissionSeq, FilterResult, Lgssm, SmootherResult,

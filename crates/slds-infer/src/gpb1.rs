@@ -81,23 +81,25 @@ impl Gpb1Core {
                     &mut self.mix_m,
                     &mut self.mix_p,
                 );
-                kern::predict(
+                kern::predict_t(
                     &mut self.ws,
                     &self.mix_m,
                     &self.mix_p,
                     &self.prep.a[i],
+                    Some(&self.prep.at[i]),
                     &self.prep.b[i],
                     &self.prep.q[i],
                     &mut self.mp,
                     &mut self.ppred,
                 );
             }
-            let l = kern::update(
+            let l = kern::update_t(
                 &mut self.ws,
                 &self.mp,
                 &self.ppred,
                 &self.ybuf,
                 &self.prep.c[i],
+                Some(&self.prep.ct[i]),
                 &self.prep.d[i],
                 &self.prep.r[i],
                 &mut self.m_new[i * p..(i + 1) * p],

@@ -91,12 +91,13 @@ impl Gpb2Core {
         let inc;
         if self.t == 0 {
             for i in 0..s {
-                let l = kern::update(
+                let l = kern::update_t(
                     &mut self.ws,
                     &self.prep.m0[i],
                     &self.prep.v0[i],
                     &self.ybuf,
                     &self.prep.c[i],
+                    Some(&self.prep.ct[i]),
                     &self.prep.d[i],
                     &self.prep.r[i],
                     &mut self.m[i * p..(i + 1) * p],
@@ -122,22 +123,24 @@ impl Gpb2Core {
                         self.lw[h] = f64::NEG_INFINITY;
                         continue;
                     }
-                    kern::predict(
+                    kern::predict_t(
                         &mut self.ws,
                         &self.m[j * p..(j + 1) * p],
                         &self.pc[j * pp..(j + 1) * pp],
                         &self.prep.a[i],
+                        Some(&self.prep.at[i]),
                         &self.prep.b[i],
                         &self.prep.q[i],
                         &mut self.mp,
                         &mut self.ppred,
                     );
-                    let l = kern::update(
+                    let l = kern::update_t(
                         &mut self.ws,
                         &self.mp,
                         &self.ppred,
                         &self.ybuf,
                         &self.prep.c[i],
+                        Some(&self.prep.ct[i]),
                         &self.prep.d[i],
                         &self.prep.r[i],
                         &mut self.hm[h * p..(h + 1) * p],
@@ -318,11 +321,12 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
                     hp[h * pp..(h + 1) * pp].copy_from_slice(&fp_j[j * pp..(j + 1) * pp]);
                     continue;
                 }
-                kern::predict(
+                kern::predict_t(
                     &mut ws,
                     &fm[j * p..(j + 1) * p],
                     &fp_j[j * pp..(j + 1) * pp],
                     &prep.a[k],
+                    Some(&prep.at[k]),
                     &prep.b[k],
                     &prep.q[k],
                     &mut pm_pred,

@@ -69,11 +69,12 @@ impl PathLds {
                     &self.fp[(tt - 1) * pp..tt * pp],
                     &mut self.pp[tt * pp..(tt + 1) * pp],
                 );
-                kern::predict(
+                kern::predict_t(
                     &mut self.ws,
                     fm_prev,
                     fp_prev,
                     &prep.a[i],
+                    Some(&prep.at[i]),
                     &prep.b[i],
                     &prep.q[i],
                     pm_cur,
@@ -83,12 +84,13 @@ impl PathLds {
             for (k, v) in y.row(tt).iter().enumerate() {
                 ybuf[k] = *v;
             }
-            ll += kern::update(
+            ll += kern::update_t(
                 &mut self.ws,
                 &self.pm[tt * p..(tt + 1) * p],
                 &self.pp[tt * pp..(tt + 1) * pp],
                 &ybuf,
                 &prep.c[i],
+                Some(&prep.ct[i]),
                 &prep.d[i],
                 &prep.r[i],
                 &mut self.fm[tt * p..(tt + 1) * p],

@@ -497,11 +497,15 @@ pub(crate) struct Prepared {
     pub m: usize,
     pub p: usize,
     pub a: Vec<Vec<f64>>,
+    /// `Ã_iᵀ` (precomputed once per run for the predict kernel).
+    pub at: Vec<Vec<f64>>,
     pub b: Vec<Vec<f64>>,
     pub q: Vec<Vec<f64>>,
     pub m0: Vec<Vec<f64>>,
     pub v0: Vec<Vec<f64>>,
     pub c: Vec<Vec<f64>>,
+    /// `C̃_iᵀ` (precomputed once per run for the update kernel).
+    pub ct: Vec<Vec<f64>>,
     pub d: Vec<Vec<f64>>,
     pub r: Vec<Vec<f64>>,
     pub log_pi0: Vec<f64>,
@@ -523,17 +527,21 @@ impl Prepared {
     pub(crate) fn from_model(model: &SldsModel) -> Self {
         let s = model.num_regimes();
         let mut a = Vec::new();
+        let mut at = Vec::new();
         let mut b = Vec::new();
         let mut q = Vec::new();
         let mut c = Vec::new();
+        let mut ct = Vec::new();
         let mut d = Vec::new();
         let mut r = Vec::new();
         for i in 0..s {
             let (ai, bi, qi) = model.stacked_dynamics(i);
             a.push(flat2(&ai));
+            at.push(flat2(&ai.t().to_owned()));
             b.push(bi.to_vec());
             q.push(flat2(&qi));
             let (ci, di, ri) = model.stacked_emission(i);
+            ct.push(flat2(&ci.t().to_owned()));
             c.push(flat2(&ci));
             d.push(di.to_vec());
             r.push(flat2(&ri));
@@ -544,11 +552,13 @@ impl Prepared {
             m: model.obs_dim(),
             p: model.stacked_dim(),
             a,
+            at,
             b,
             q,
             m0: model.initial.iter().map(|x| x.mean.to_vec()).collect(),
             v0: model.initial.iter().map(|x| flat2(&x.cov)).collect(),
             c,
+            ct,
             d,
             r,
             log_pi0: model.chain.log_pi0().to_vec(),

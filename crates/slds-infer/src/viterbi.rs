@@ -72,11 +72,12 @@ impl ViterbiCore {
                         f64::NEG_INFINITY
                     };
                 } else {
-                    kern::predict(
+                    kern::predict_t(
                         &mut self.ws,
                         &self.m[j * p..(j + 1) * p],
                         &self.pc[j * pp..(j + 1) * pp],
                         &self.prep.a[i],
+                        Some(&self.prep.at[i]),
                         &self.prep.b[i],
                         &self.prep.q[i],
                         mp,
@@ -99,12 +100,13 @@ impl ViterbiCore {
         for i in 0..s {
             for j in 0..nj {
                 let h = i * s + j;
-                self.hl[h] = kern::update(
+                self.hl[h] = kern::update_t(
                     &mut self.ws,
                     &self.hm_pred[h * p..(h + 1) * p],
                     &self.hp_pred[h * pp..(h + 1) * pp],
                     &self.ybuf,
                     &self.prep.c[i],
+                    Some(&self.prep.ct[i]),
                     &self.prep.d[i],
                     &self.prep.r[i],
                     &mut self.hm[h * p..(h + 1) * p],

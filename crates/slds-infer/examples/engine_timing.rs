@@ -1,0 +1,93 @@
+//! Wall and CPU time per step of the engines (S = 4, N = M = 8, T = 10^4) and
+//! of the slds-gauss filter + RTS smoother (N = M = 8), for a shared machine:
+//! CPU time is this thread's run time from `/proc/thread-self/schedstat`.
+//!
+//! `cargo run --release -p slds-infer --example engine_timing [reps]`
+use std::time::Instant;
+
+use ndarray::{Array1, Array2};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use slds_gauss::{Emission, Gaussian, Lgssm};
+use slds_infer::testing::random_model;
+use slds_infer::{Engine, Gpb1Config, Gpb2Config, ViterbiConfig};
+
+fn cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse().ok()))
+        .unwrap_or(0)
+}
+
+/// Best-of-`reps` wall and CPU µs per step.
+fn time(reps: usize, t: usize, mut f: impl FnMut()) -> (f64, f64) {
+    let (mut bw, mut bc) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..reps {
+        let (w0, c0) = (Instant::now(), cpu_ns());
+        f();
+        let c = (cpu_ns() - c0) as f64 / 1e3 / t as f64;
+        let w = w0.elapsed().as_secs_f64() * 1e6 / t as f64;
+        bw = bw.min(w);
+        bc = bc.min(c);
+    }
+    (bw, bc)
+}
+
+fn randn(rng: &mut ChaCha8Rng, r: usize, c: usize) -> Array2<f64> {
+    Array2::from_shape_fn((r, c), |_| rng.sample(StandardNormal))
+}
+
+fn spd(rng: &mut ChaCha8Rng, n: usize, eps: f64) -> Array2<f64> {
+    let b = randn(rng, n, n);
+    let mut a = b.dot(&b.t()) / n as f64;
+    for i in 0..n {
+        a[[i, i]] += eps;
+    }
+    0.5 * (&a + &a.t())
+}
+
+fn main() {
+    let reps: usize = std::env::args()
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5);
+    let t = 10_000;
+    // slds-gauss filter + RTS (same model as benches/kalman.rs of slds-gauss)
+    for (n, m) in [(8usize, 8usize), (16, 8)] {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let a = randn(&mut rng, n, n);
+        let fr = a.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let a = a * (0.95 / fr);
+        let init = Gaussian::new(Array1::zeros(n), spd(&mut rng, n, 0.5)).unwrap();
+        let em = Emission::new(
+            randn(&mut rng, m, n),
+            Array1::zeros(m),
+            spd(&mut rng, m, 0.2),
+        )
+        .unwrap();
+        let mdl =
+            Lgssm::time_invariant(init, a, Array1::zeros(n), spd(&mut rng, n, 0.1), em).unwrap();
+        let (_, y) = mdl.sample(t, &mut rng).unwrap();
+        let (w, c) = time(reps * 4, t, || {
+            std::hint::black_box(mdl.smooth(y.view()).unwrap());
+        });
+        println!("gauss filter+rts N={n} M={m}: wall {w:.3} µs/step, cpu {c:.3} µs/step");
+    }
+    let (s, n, m) = (4usize, 8usize, 8usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let model = random_model(&mut rng, s, n, m, 1, 1.0);
+    let y = model.sample(t, &mut rng).y;
+    let (w, c) = time(reps, t, || {
+        std::hint::black_box(Gpb2Config::default().infer(&model, y.view()).unwrap());
+    });
+    println!("gpb2 S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+    let (w, c) = time(reps, t, || {
+        std::hint::black_box(ViterbiConfig::default().infer(&model, y.view()).unwrap());
+    });
+    println!("viterbi S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+    let (w, c) = time(reps, t, || {
+        std::hint::black_box(Gpb1Config::default().infer(&model, y.view()).unwrap());
+    });
+    println!("gpb1 S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+}
