@@ -15,8 +15,15 @@ fn fixture(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// The CMU motion-capture directory: `$SLDS_MOCAP_DIR`, else `../shared/mocap/cmu`.
+fn mocap_dir() -> PathBuf {
+    std::env::var_os("SLDS_MOCAP_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/mocap/cmu"))
+}
+
 fn mocap(rel: &str) -> PathBuf {
-    Path::new("/work/shared/mocap/cmu").join(rel)
+    mocap_dir().join(rel)
 }
 
 /// Runs and expects success; returns stdout.
@@ -566,6 +573,18 @@ fn segment_by_regime_and_by_composed_blocks() {
 
 #[test]
 fn convert_bvh_and_amc() {
+    if !mocap("bvh/09_03.bvh").exists() {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "motion capture missing at {} (CI=true)",
+            mocap_dir().display()
+        );
+        eprintln!(
+            "skipping convert_bvh_and_amc: no motion capture at {} (set SLDS_MOCAP_DIR)",
+            mocap_dir().display()
+        );
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run.csv");
     ok(slds()
@@ -620,7 +639,7 @@ fn convert_bvh_and_amc() {
     );
     // A malformed BVH names the file and line.
     let bad = dir.path().join("bad.bvh");
-    std::fs::write(&bad, "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0\n").unwrap();
+    std::fs::write(&bad, "HIERARCHY\nROOT Hips\n{\n OFFSET 0 x 0\n}\n").unwrap();
     fails(
         slds().arg("convert").arg(&bad).arg("--out").arg(&out3),
         &["bad.bvh", ":4"],
@@ -740,7 +759,7 @@ fn bad_models_are_one_line_errors_naming_file_and_field() {
             &nonspd,
             vec!["nonspd.json", "dynamics[1].q", "positive definite"],
         ),
-        (&counts, vec!["counts.json", "regimes"]),
+        (&counts, vec!["counts.json", "initial_probs", "expected 3"]),
         (&garbage, vec!["garbage.bin", "not an slds model file"]),
         (&broken, vec!["broken.json", "line"]),
         (&csv_as_model, vec!["two_regime.csv"]),

@@ -11,8 +11,16 @@ use slds::learn::LearnError;
 
 /// Loads and validates a model file (JSON or bincode, recognised by content).
 pub fn load_model_file(path: &Path) -> Result<ModelFile> {
-    persist::load_model_file(path).map_err(|e| match e {
-        LearnError::Io { source, .. } => anyhow!("{}: cannot read model: {source}", path.display()),
+    let bytes =
+        std::fs::read(path).map_err(|e| anyhow!("{}: cannot read model: {e}", path.display()))?;
+    let is_json = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    persist::file_from_bytes(&bytes).map_err(|e| match e {
+        LearnError::Format { reason } if !is_json && !bytes.starts_with(persist::MAGIC) => anyhow!(
+            "{}: not an slds model file: no SLDSMDL bincode header, and not JSON either ({reason})",
+            path.display()
+        ),
         other => anyhow!("{}: {other}", path.display()),
     })
 }

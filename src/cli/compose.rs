@@ -36,7 +36,12 @@ pub fn run(a: ComposeArgs) -> Result<()> {
     if !(a.eps.is_finite() && (0.0..=1.0).contains(&a.eps)) {
         bail!("--eps must be in [0, 1], got {}", a.eps);
     }
-    let names: Vec<String> = match &a.names {
+    let files: Vec<ModelFile> = a
+        .models
+        .iter()
+        .map(|p| common::load_model_file(p))
+        .collect::<Result<_>>()?;
+    let mut names: Vec<String> = match &a.names {
         Some(n) => {
             if n.len() != a.models.len() {
                 bail!(
@@ -57,6 +62,14 @@ pub fn run(a: ComposeArgs) -> Result<()> {
             })
             .collect(),
     };
+    if a.names.is_none() {
+        // Default names are the file stems; make repeated stems unique.
+        for k in 1..names.len() {
+            if names[..k].contains(&names[k]) {
+                names[k] = format!("{}_{k}", names[k]);
+            }
+        }
+    }
     for (k, n) in names.iter().enumerate() {
         if n.is_empty() || n.contains(',') || n.contains(char::is_whitespace) {
             bail!("--names: block name {k} ({n:?}) must be non-empty, without commas or spaces");
@@ -65,11 +78,6 @@ pub fn run(a: ComposeArgs) -> Result<()> {
             bail!("--names: block name {n:?} is used twice");
         }
     }
-    let files: Vec<ModelFile> = a
-        .models
-        .iter()
-        .map(|p| common::load_model_file(p))
-        .collect::<Result<_>>()?;
     let refs: Vec<&slds::infer::SldsModel> = files.iter().map(|f| &f.model).collect();
     let comp = slds::infer::compose(&refs, a.eps).map_err(|e| {
         let detail = match &e {
