@@ -67,6 +67,37 @@ enum Cmd {
     },
 }
 
+/// Regenerates (or, with `check`, compares) the committed fixtures from
+/// `slds::fixtures::generate`. Paths are relative to the workspace root.
+fn fixtures(check: bool) -> Result<()> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut stale = Vec::new();
+    for (rel, want) in slds::fixtures::generate() {
+        let path = root.join(&rel);
+        let have = std::fs::read_to_string(&path).unwrap_or_default();
+        if have == want {
+            continue;
+        }
+        if check {
+            stale.push(rel.display().to_string());
+        } else {
+            if let Some(dir) = path.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            slds::io::write_atomic(&path, want.as_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?;
+            println!("fixtures: wrote {}", rel.display());
+        }
+    }
+    if !stale.is_empty() {
+        anyhow::bail!(
+            "fixtures are stale: run `cargo xtask fixtures` ({})",
+            stale.join(", ")
+        );
+    }
+    println!("fixtures: up to date");
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
@@ -112,9 +143,6 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
-        Cmd::Fixtures { .. } => {
-            println!("fixtures: there are no generated fixtures yet.");
-            Ok(())
-        }
+        Cmd::Fixtures { check } => fixtures(check),
     }
 }
