@@ -11,6 +11,7 @@ mod data;
 mod paper;
 mod report;
 mod splice;
+mod tracking;
 
 #[derive(Parser)]
 #[command(
@@ -116,15 +117,9 @@ fn main() -> Result<()> {
                 verify,
             };
             paper::run(&args)?;
-            println!(
-                "paper: the tracking experiment (paper §5, Fig. 2(c)-(e)) is not implemented yet."
-            );
             Ok(())
         }
-        Cmd::Track { .. } => {
-            println!("track: not yet implemented (needs slds-figure part 2). Nothing was run.");
-            Ok(())
-        }
+        Cmd::Track { data, out, seed } => paper::track_only(data.as_deref(), &out, seed),
         Cmd::CheckEngines { short, seed } => {
             let t = std::time::Instant::now();
             let report = slds_infer::testing::check_engines(short, seed)

@@ -259,6 +259,8 @@ pub struct Results {
     pub synthesis: Option<SynthRecord>,
     /// Cost table.
     pub cost: Vec<CostRecord>,
+    /// Tracking (paper Fig. 2(c)–(e)).
+    pub tracking: Option<crate::tracking::TrackSummary>,
     /// Total wall time (s).
     pub seconds: f64,
 }
@@ -298,6 +300,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
     let mut examples = Vec::new();
     let mut infer_cost: BTreeMap<String, (f64, usize)> = BTreeMap::new();
     let mut synthesis = None;
+    let mut tracking = None;
 
     for fold in &folds {
         println!("paper: fold {} — {}", fold.index, fold.note);
@@ -487,6 +490,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
                 .find(|(o, k, e, _)| *o == order && *k == s && e == "gpb2")
                 .map(|x| &x.3)
                 .expect("fitted");
+            let what = format!("walk SLDS, order {order}, S = {s}, learned with GPB2");
             synthesis = Some(synthesise(
                 m,
                 &st,
@@ -494,8 +498,28 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
                 &args.out,
                 corpus.synthetic,
                 args.seed,
-                &format!("walk SLDS, order {order}, S = {s}, learned with GPB2"),
+                &what,
             )?);
+            // --- 6. tracking on rendered held-out walks ---
+            let walks: Vec<&MotionSequence> = fold
+                .test
+                .iter()
+                .map(|&i| &seqs[i])
+                .filter(|q| q.label == slds_figure::MotionLabel::Walk)
+                .take(if args.quick { 2 } else { 4 })
+                .collect();
+            if !walks.is_empty() {
+                println!("paper: tracking {} held-out walk(s)", walks.len());
+                tracking = Some(crate::tracking::run(
+                    &walks,
+                    m,
+                    &what,
+                    &st,
+                    &args.out,
+                    if args.quick { 30 } else { 60 },
+                    args.seed,
+                )?);
+            }
         }
     }
 
@@ -557,6 +581,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
         prediction,
         synthesis,
         cost,
+        tracking,
         seconds: t0.elapsed().as_secs_f64(),
     };
     crate::report::write(&args.out, &results)?;
@@ -570,6 +595,65 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
         results.seconds
     );
     Ok(results)
+}
+
+/// `cargo xtask track`: learns the walk SLDS (order 2, S = 2, GPB2 E-step) on
+/// the first fold's training walks and tracks up to four held-out walks;
+/// writes `track.json` and the figures to `out`.
+pub fn track_only(data: Option<&Path>, out: &Path, seed: u64) -> Result<()> {
+    let corpus = load_corpus(data, seed)?;
+    println!("track: data: {}", corpus.source);
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let seqs = &corpus.sequences;
+    let fold = subject_folds(seqs, 3, seed)
+        .into_iter()
+        .next()
+        .context("no folds")?;
+    let train: Vec<&MotionSequence> = fold.train.iter().map(|&i| &seqs[i]).collect();
+    let st = Standardiser::fit(&train);
+    let walks: Vec<Array2<f64>> = train
+        .iter()
+        .filter(|q| q.label == slds_figure::MotionLabel::Walk)
+        .map(|q| st.apply(q.data.view()))
+        .collect();
+    let views: Vec<ArrayView2<f64>> = walks.iter().map(|a| a.view()).collect();
+    let (s, order) = (2, 2);
+    let mut icfg = InitConfig::new(s, order);
+    icfg.seed = seed;
+    icfg.cov_floor = COV_FLOOR;
+    let (m0, _) = init_from_hmm(&views, &icfg).map_err(|e| anyhow::anyhow!("init: {e}"))?;
+    let cfg = EmConfig::paper(engine("gpb2")?)
+        .learn_bias(true)
+        .cov_floor(COV_FLOOR)
+        .dirichlet_alpha(DIRICHLET_ALPHA)
+        .max_iter(15)
+        .check()
+        .map_err(|e| anyhow::anyhow!("EM config: {e}"))?;
+    let fitted = fit(m0, &views, &cfg).map_err(|e| anyhow::anyhow!("EM: {e}"))?;
+    let held: Vec<&MotionSequence> = fold
+        .test
+        .iter()
+        .map(|&i| &seqs[i])
+        .filter(|q| q.label == slds_figure::MotionLabel::Walk)
+        .take(4)
+        .collect();
+    if held.is_empty() {
+        bail!("no held-out walks to track");
+    }
+    let what = format!("walk SLDS, order {order}, S = {s}, learned with GPB2");
+    let summary = crate::tracking::run(&held, &fitted.model, &what, &st, out, 60, seed)?;
+    for q in &summary.sequences {
+        println!(
+            "track: {}: {} frames; constant velocity {:.2} px (lost at {:?}), SLDS {:.2} px (lost at {:?})",
+            q.source, q.frames, q.cv_mean_px, q.cv_lost_at, q.slds_mean_px, q.slds_lost_at
+        );
+    }
+    let json = serde_json::to_string_pretty(&summary)?;
+    slds_figure::render::write_atomic(&out.join("track.json"), json.as_bytes())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    println!("track: results in {}", out.join("track.json").display());
+    Ok(())
 }
 
 /// Fits the HMMs and SLDSs of one class of one fold.

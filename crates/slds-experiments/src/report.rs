@@ -202,6 +202,43 @@ fn markdown(r: &Results) -> String {
                 .join(", ")
         );
     }
+    // Tracking.
+    if let Some(tr) = &r.tracking {
+        let _ = writeln!(s, "\n## Tracking (paper Fig. 2(c)–(e))\n");
+        let _ = writeln!(
+            s,
+            "Image sequences rendered from held-out walks (textured links, cluttered background, pixel noise, self-occlusion), templates from the first frame, both trackers started from the same known frames. SLDS tracker: the {}, as a multi-hypothesis predictor (S² predictions, best S kept by switching cost, an EKF update each). A tracker has lost the figure at the first frame whose mean endpoint error exceeds {} px.\n",
+            tr.model, tr.lose_threshold_px
+        );
+        let _ = writeln!(
+            s,
+            "| sequence | frames | CV EKF mean px | CV lost at | SLDS mean px | SLDS lost at |"
+        );
+        let _ = writeln!(s, "|---|---|---|---|---|---|");
+        let lost = |l: Option<usize>| l.map_or("never".to_string(), |v| v.to_string());
+        for q in &tr.sequences {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:.2} | {} | {:.2} | {} |",
+                q.source,
+                q.frames,
+                q.cv_mean_px,
+                lost(q.cv_lost_at),
+                q.slds_mean_px,
+                lost(q.slds_lost_at)
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\nMean error: constant velocity {:.2} px, SLDS {:.2} px; mean frames kept before loss: {:.1} and {:.1}. Paper: the constant-velocity EKF fails by about frame 7, the SLDS tracker is aligned at frame 7 and drifts after about frame 20.\n",
+            tr.mean_error_px.0, tr.mean_error_px.1, tr.mean_frames_kept.0, tr.mean_frames_kept.1
+        );
+        for f in &tr.figures {
+            if f.ends_with(".png") {
+                let _ = writeln!(s, "![{f}]({f})\n");
+            }
+        }
+    }
     // Cost.
     let _ = writeln!(s, "\n## Cost\n");
     let _ = writeln!(s, "Wall time on this machine (segmenting the composite models on the splices; EM iterations of the SLDS fits, which ran in parallel over models, so per-iteration times include contention):\n");
