@@ -1,5 +1,8 @@
 //! End-to-end tests of the `slds` binary on small fixtures.
 
+// Index loops over parallel arrays (oracle, rows, library output) read better here.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::{Path, PathBuf};
 
 use assert_cmd::Command;
@@ -637,13 +640,26 @@ fn convert_bvh_and_amc() {
         &["35_17.amc", "--asf"],
         Some(&out3),
     );
+}
+
+#[test]
+fn convert_errors_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.csv");
     // A malformed BVH names the file and line.
     let bad = dir.path().join("bad.bvh");
     std::fs::write(&bad, "HIERARCHY\nROOT Hips\n{\n OFFSET 0 x 0\n}\n").unwrap();
     fails(
-        slds().arg("convert").arg(&bad).arg("--out").arg(&out3),
+        slds().arg("convert").arg(&bad).arg("--out").arg(&out),
         &["bad.bvh", ":4"],
-        Some(&out3),
+        Some(&out),
+    );
+    let txt = dir.path().join("motion.txt");
+    std::fs::write(&txt, "1 2 3\n").unwrap();
+    fails(
+        slds().arg("convert").arg(&txt).arg("--out").arg(&out),
+        &["motion.txt", "expected .amc"],
+        Some(&out),
     );
 }
 
