@@ -510,8 +510,14 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
                 .collect();
             if !walks.is_empty() {
                 println!("paper: tracking {} held-out walk(s)", walks.len());
+                let train_walks: Vec<&MotionSequence> = train
+                    .iter()
+                    .copied()
+                    .filter(|q| q.label == slds_figure::MotionLabel::Walk)
+                    .collect();
                 tracking = Some(crate::tracking::run(
                     &walks,
+                    &train_walks,
                     m,
                     &what,
                     &st,
@@ -642,7 +648,21 @@ pub fn track_only(data: Option<&Path>, out: &Path, seed: u64) -> Result<()> {
         bail!("no held-out walks to track");
     }
     let what = format!("walk SLDS, order {order}, S = {s}, learned with GPB2");
-    let summary = crate::tracking::run(&held, &fitted.model, &what, &st, out, 60, seed)?;
+    let train_walks: Vec<&MotionSequence> = train
+        .iter()
+        .copied()
+        .filter(|q| q.label == slds_figure::MotionLabel::Walk)
+        .collect();
+    let summary = crate::tracking::run(
+        &held,
+        &train_walks,
+        &fitted.model,
+        &what,
+        &st,
+        out,
+        60,
+        seed,
+    )?;
     for q in &summary.sequences {
         println!(
             "track: {}: {} frames; constant velocity {:.2} px (lost at {:?}), SLDS {:.2} px (lost at {:?})",

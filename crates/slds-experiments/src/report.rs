@@ -207,7 +207,7 @@ fn markdown(r: &Results) -> String {
         let _ = writeln!(s, "\n## Tracking (paper Fig. 2(c)–(e))\n");
         let _ = writeln!(
             s,
-            "Image sequences rendered from held-out walks (textured links, cluttered background, pixel noise, self-occlusion), templates from the first frame, both trackers started from the same known frames. SLDS tracker: the {}, as a multi-hypothesis predictor (S² predictions, best S kept by switching cost, an EKF update each). A tracker has lost the figure at the first frame whose mean endpoint error exceeds {} px.\n",
+            "Image sequences rendered from held-out walks (textured links, cluttered background, pixel noise, self-occlusion), templates from the first frame, both trackers started from the same known frames; the constant-velocity EKF's process noise is fitted on the training walks. SLDS tracker: the {}, as a multi-hypothesis predictor (S² predictions, best S kept by switching cost, an EKF update each). A tracker has lost the figure at the first frame whose mean endpoint error exceeds {} px.\n",
             tr.model, tr.lose_threshold_px
         );
         let _ = writeln!(

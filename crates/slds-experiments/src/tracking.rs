@@ -47,9 +47,13 @@ pub struct TrackSummary {
 }
 
 /// Tracks `walks` (held-out, original units) with `model` (learned on
-/// standardised data by `st`) and writes the figures to `out`.
+/// standardised data by `st`) and writes the figures to `out`. The
+/// constant-velocity EKF's process noise is fitted on `train_walks` (their
+/// second differences), so both trackers learn from the same data.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     walks: &[&MotionSequence],
+    train_walks: &[&MotionSequence],
     model: &SldsModel,
     what: &str,
     st: &Standardiser,
@@ -62,9 +66,12 @@ pub fn run(
         map.scale[c] = st.std[c];
         map.offset[c] = st.mean[c];
     }
+    let cv = slds_figure::track::CvConfig::from_sequences(train_walks)
+        .map_err(|e| anyhow::anyhow!("fitting the constant-velocity noise: {e}"))?;
     let cfg = TrackConfig {
         max_frames: Some(max_frames),
         seed,
+        cv,
         ..TrackConfig::default()
     };
     let seqs: Vec<MotionSequence> = walks.iter().map(|s| (*s).clone()).collect();
