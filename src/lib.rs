@@ -1,7 +1,29 @@
 //! `slds`: switching linear dynamic systems.
 //!
 //! This root crate re-exports the layered library crates so a user can depend
-//! on one crate; each layer can also be used on its own.
+//! on one crate; each layer can also be used on its own:
+//!
+//! | module | crate |
+//! |---|---|
+//! | [`gauss`] | `slds-gauss`: linear-Gaussian primitives |
+//! | [`markov`] | `slds-markov`: Markov chains and the Gaussian HMM |
+//! | [`infer`] | `slds-infer`: the SLDS model and its inference engines |
+//! | [`learn`] | `slds-learn`: EM learning and model files |
+//! | [`figure`] | `slds-figure`: motion capture, the 8-DOF figure, tracking |
+//!
+//! It also has [`io`] (sequence files, atomic writes) and [`fixtures`] (the
+//! generator of the committed test fixtures).
+//!
+//! ```no_run
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! use slds::infer::{AnyEngine, Engine};
+//! let model = slds::learn::load_model("walk.json")?;
+//! let y = slds::io::read_sequence("walk01.csv".as_ref())?;
+//! let post = AnyEngine::from_name("gpb2")?.infer(&model, y.view())?;
+//! println!("{:?} = {}", post.objective_kind, post.objective);
+//! # Ok(())
+//! # }
+//! ```
 pub use slds_figure as figure;
 pub use slds_gauss as gauss;
 pub use slds_infer as infer;
