@@ -359,18 +359,12 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
                 .find(|(k, _)| *k == s)
                 .expect("fitted")
                 .1;
-            let (hmm, blocks) = GaussianHmm::compose(&[walk, jog], plan.eps)
-                .map_err(|e| anyhow::anyhow!("composing HMMs: {e}"))?;
+            let composite = HmmComposite::new(walk, jog, plan.eps)?;
             let mut hmm_labels = Vec::new();
             for sp in &splices {
                 let t = Instant::now();
-                let (path, _) = hmm
-                    .viterbi(sp.y.view())
-                    .map_err(|e| anyhow::anyhow!("HMM Viterbi: {e}"))?;
+                let labels = composite.segment(sp.y.view())?;
                 let dt = t.elapsed().as_secs_f64();
-                let labels = blocks
-                    .label_path(&path)
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
                 let e = class_acc
                     .entry(("hmm".into(), s, "viterbi".into()))
                     .or_default();
@@ -676,6 +670,31 @@ pub fn track_only(data: Option<&Path>, out: &Path, seed: u64) -> Result<()> {
     Ok(())
 }
 
+/// The HMM baseline's composite walk ⊕ jog model (slds-math §8).
+struct HmmComposite {
+    hmm: GaussianHmm,
+    blocks: slds_markov::BlockChain,
+}
+
+impl HmmComposite {
+    fn new(walk: &GaussianHmm, jog: &GaussianHmm, eps: f64) -> Result<Self> {
+        let (hmm, blocks) = GaussianHmm::compose(&[walk, jog], eps)
+            .map_err(|e| anyhow::anyhow!("composing HMMs: {e}"))?;
+        Ok(Self { hmm, blocks })
+    }
+
+    /// Block label (0 = walk, 1 = jog) per frame, from the Viterbi path.
+    fn segment(&self, y: ArrayView2<f64>) -> Result<Vec<usize>> {
+        let (path, _) = self
+            .hmm
+            .viterbi(y)
+            .map_err(|e| anyhow::anyhow!("HMM Viterbi: {e}"))?;
+        self.blocks
+            .label_path(&path)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    }
+}
+
 /// Fits the HMMs and SLDSs of one class of one fold.
 fn learn_class(
     plan: &Plan,
@@ -963,4 +982,60 @@ fn synthesise(
         long_hip_std_per_window: windows,
         long_switches: switches,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Accuracies are computed from the labels: HMMs trained with the walk
+    /// and jog labels swapped on purpose must segment the same held-out
+    /// splices far worse than HMMs trained with the true labels.
+    #[test]
+    fn mislabelled_training_lowers_accuracy() {
+        let corpus = load_corpus(None, 3).unwrap();
+        let seqs = &corpus.sequences;
+        let fold = &subject_folds(seqs, 3, 3)[0];
+        let train: Vec<&MotionSequence> = fold.train.iter().map(|&i| &seqs[i]).collect();
+        let st = Standardiser::fit(&train);
+        let split = |idx: &[usize], c: usize| -> Vec<Array2<f64>> {
+            idx.iter()
+                .filter(|&&i| class_of(&seqs[i]) == c)
+                .map(|&i| st.apply(seqs[i].data.view()))
+                .collect()
+        };
+        let tr = [split(&fold.train, 0), split(&fold.train, 1)];
+        let te = [split(&fold.test, 0), split(&fold.test, 1)];
+        let pools: Vec<Vec<ArrayView2<f64>>> = te
+            .iter()
+            .map(|v| v.iter().map(|a| a.view()).collect())
+            .collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let splices: Vec<Splice> = (0..5)
+            .map(|_| draw_splice(&pools, &SpliceConfig::default(), &mut rng))
+            .collect();
+        let fit_hmm = |data: &[Array2<f64>]| {
+            let views: Vec<ArrayView2<f64>> = data.iter().map(|a| a.view()).collect();
+            HmmFitConfig::builder(2)
+                .max_iter(20)
+                .seed(1)
+                .check()
+                .unwrap()
+                .fit(&views)
+                .unwrap()
+                .model
+        };
+        let mean_acc = |walk: &[Array2<f64>], jog: &[Array2<f64>]| {
+            let c = HmmComposite::new(&fit_hmm(walk), &fit_hmm(jog), 0.02).unwrap();
+            let acc: Vec<f64> = splices
+                .iter()
+                .map(|sp| frame_accuracy(&sp.truth, &c.segment(sp.y.view()).unwrap()))
+                .collect();
+            mean_std(&acc).0
+        };
+        let right = mean_acc(&tr[0], &tr[1]);
+        let swapped = mean_acc(&tr[1], &tr[0]);
+        assert!(right > 0.8, "accuracy with the true labels: {right}");
+        assert!(swapped < 0.3, "accuracy with swapped labels: {swapped}");
+    }
 }
