@@ -278,6 +278,9 @@ pub fn findings(r: &Results) -> Vec<String> {
     out.push(format!(
         "Paper: SLDS segments better than the HMM. Here: {better} of {total} SLDS (order, S, engine) settings have a higher mean accuracy than the HMM with the same S."
     ));
+    if total > 0 && 2 * better < total {
+        out.push("A possible reason, not tested here: walks and jogs differ strongly in per-frame levels (speed, knee range), which the HMM's per-frame Gaussians use directly, while the SLDS scores each frame by its one-step dynamics given the previous frame, where the level enters only through the regime's fixed point; the paper's data were fronto-parallel video tracks of 6 people, ours are resampled CMU captures standardised per channel.".to_string());
+    }
     // 2. Accuracy vs S.
     let mut parts = Vec::new();
     for o in &p.orders {
