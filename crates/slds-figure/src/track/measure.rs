@@ -337,7 +337,7 @@ fn register_link(
             }
         }
         let damp = 1e-6 * (h[0] + h[3] + h[5]) + 1e-12;
-        let mut m = [
+        let m = [
             h[0] + damp,
             h[1],
             h[2],
@@ -348,10 +348,11 @@ fn register_link(
             h[4],
             h[5] + damp,
         ];
-        if super::linalg::cholesky(&mut m, 3).is_err() {
+        let mut l = [0.0; 9];
+        if slds_gauss::dense::cholesky_slice(&m, 3, &mut l).is_err() {
             break;
         }
-        super::linalg::chol_solve(&m, 3, &mut g);
+        super::linalg::chol_solve(&l, 3, &mut g, 1);
         let nt = [
             (t[0] + g[0]).clamp(-tmax, tmax),
             (t[1] + g[1]).clamp(-tmax, tmax),
