@@ -81,35 +81,31 @@ impl Gpb1Core {
                     &mut self.mix_m,
                     &mut self.mix_p,
                 );
-                kern::predict_t(
+                self.prep.predict(
+                    i,
                     &mut self.ws,
                     &self.mix_m,
                     &self.mix_p,
-                    &self.prep.a[i],
-                    Some(&self.prep.at[i]),
-                    &self.prep.b[i],
-                    &self.prep.q[i],
                     &mut self.mp,
                     &mut self.ppred,
                 );
             }
-            let l = kern::update_t(
-                &mut self.ws,
-                &self.mp,
-                &self.ppred,
-                &self.ybuf,
-                &self.prep.c[i],
-                Some(&self.prep.ct[i]),
-                &self.prep.d[i],
-                &self.prep.r[i],
-                &mut self.m_new[i * p..(i + 1) * p],
-                &mut self.p_new[i * pp..(i + 1) * pp],
-            )
-            .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
-                t: self.t,
-                regime: i,
-                pivot,
-            })?;
+            let l = self
+                .prep
+                .update(
+                    i,
+                    &mut self.ws,
+                    &self.mp,
+                    &self.ppred,
+                    &self.ybuf,
+                    &mut self.m_new[i * p..(i + 1) * p],
+                    &mut self.p_new[i * pp..(i + 1) * pp],
+                )
+                .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
+                    t: self.t,
+                    regime: i,
+                    pivot,
+                })?;
             self.lw[i] = prior + l;
         }
         let inc = kern::logsumexp(&self.lw);

@@ -91,23 +91,22 @@ impl Gpb2Core {
         let inc;
         if self.t == 0 {
             for i in 0..s {
-                let l = kern::update_t(
-                    &mut self.ws,
-                    &self.prep.m0[i],
-                    &self.prep.v0[i],
-                    &self.ybuf,
-                    &self.prep.c[i],
-                    Some(&self.prep.ct[i]),
-                    &self.prep.d[i],
-                    &self.prep.r[i],
-                    &mut self.m[i * p..(i + 1) * p],
-                    &mut self.pc[i * pp..(i + 1) * pp],
-                )
-                .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
-                    t: 0,
-                    regime: i,
-                    pivot,
-                })?;
+                let l = self
+                    .prep
+                    .update(
+                        i,
+                        &mut self.ws,
+                        &self.prep.m0[i],
+                        &self.prep.v0[i],
+                        &self.ybuf,
+                        &mut self.m[i * p..(i + 1) * p],
+                        &mut self.pc[i * pp..(i + 1) * pp],
+                    )
+                    .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
+                        t: 0,
+                        regime: i,
+                        pivot,
+                    })?;
                 self.lw[i] = self.prep.log_pi0[i] + l;
             }
             inc = kern::logsumexp(&self.lw[..s]);
@@ -123,36 +122,30 @@ impl Gpb2Core {
                         self.lw[h] = f64::NEG_INFINITY;
                         continue;
                     }
-                    kern::predict_t(
+                    self.prep.predict(
+                        i,
                         &mut self.ws,
                         &self.m[j * p..(j + 1) * p],
                         &self.pc[j * pp..(j + 1) * pp],
-                        &self.prep.a[i],
-                        Some(&self.prep.at[i]),
-                        &self.prep.b[i],
-                        &self.prep.q[i],
                         &mut self.mp,
                         &mut self.ppred,
                     );
-                    let l = kern::update_t(
-                        &mut self.ws,
-                        &self.mp,
-                        &self.ppred,
-                        &self.ybuf,
-                        &self.prep.c[i],
-                        Some(&self.prep.ct[i]),
-                        &self.prep.d[i],
-                        &self.prep.r[i],
-                        &mut self.hm[h * p..(h + 1) * p],
-                        &mut self.hp[h * pp..(h + 1) * pp],
-                    )
-                    .map_err(|pivot| {
-                        InferError::InnovationNotPositiveDefinite {
+                    let l = self
+                        .prep
+                        .update(
+                            i,
+                            &mut self.ws,
+                            &self.mp,
+                            &self.ppred,
+                            &self.ybuf,
+                            &mut self.hm[h * p..(h + 1) * p],
+                            &mut self.hp[h * pp..(h + 1) * pp],
+                        )
+                        .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
                             t: self.t,
                             regime: i,
                             pivot,
-                        }
-                    })?;
+                        })?;
                     self.lw[h] = self.logm[j] + lz + l;
                 }
             }
@@ -321,14 +314,11 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
                     hp[h * pp..(h + 1) * pp].copy_from_slice(&fp_j[j * pp..(j + 1) * pp]);
                     continue;
                 }
-                kern::predict_t(
+                prep.predict(
+                    k,
                     &mut ws,
                     &fm[j * p..(j + 1) * p],
                     &fp_j[j * pp..(j + 1) * pp],
-                    &prep.a[k],
-                    Some(&prep.at[k]),
-                    &prep.b[k],
-                    &prep.q[k],
                     &mut pm_pred,
                     &mut pp_pred,
                 );

@@ -69,38 +69,26 @@ impl PathLds {
                     &self.fp[(tt - 1) * pp..tt * pp],
                     &mut self.pp[tt * pp..(tt + 1) * pp],
                 );
-                kern::predict_t(
-                    &mut self.ws,
-                    fm_prev,
-                    fp_prev,
-                    &prep.a[i],
-                    Some(&prep.at[i]),
-                    &prep.b[i],
-                    &prep.q[i],
-                    pm_cur,
-                    pp_cur,
-                );
+                prep.predict(i, &mut self.ws, fm_prev, fp_prev, pm_cur, pp_cur);
             }
             for (k, v) in y.row(tt).iter().enumerate() {
                 ybuf[k] = *v;
             }
-            ll += kern::update_t(
-                &mut self.ws,
-                &self.pm[tt * p..(tt + 1) * p],
-                &self.pp[tt * pp..(tt + 1) * pp],
-                &ybuf,
-                &prep.c[i],
-                Some(&prep.ct[i]),
-                &prep.d[i],
-                &prep.r[i],
-                &mut self.fm[tt * p..(tt + 1) * p],
-                &mut self.fp[tt * pp..(tt + 1) * pp],
-            )
-            .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
-                t: tt,
-                regime: i,
-                pivot,
-            })?;
+            ll += prep
+                .update(
+                    i,
+                    &mut self.ws,
+                    &self.pm[tt * p..(tt + 1) * p],
+                    &self.pp[tt * pp..(tt + 1) * pp],
+                    &ybuf,
+                    &mut self.fm[tt * p..(tt + 1) * p],
+                    &mut self.fp[tt * pp..(tt + 1) * pp],
+                )
+                .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
+                    t: tt,
+                    regime: i,
+                    pivot,
+                })?;
         }
         Ok(ll)
     }

@@ -517,6 +517,58 @@ fn flat2(a: &Array2<f64>) -> Vec<f64> {
 }
 
 impl Prepared {
+    /// Predict with regime `i`'s stacked dynamics `Ã_i, b̃_i, Q̃_i` (and the
+    /// precomputed `Ã_iᵀ`).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn predict(
+        &self,
+        i: usize,
+        ws: &mut crate::kern::Ws,
+        m: &[f64],
+        p: &[f64],
+        m_out: &mut [f64],
+        p_out: &mut [f64],
+    ) {
+        crate::kern::predict_t(
+            ws,
+            m,
+            p,
+            &self.a[i],
+            Some(&self.at[i]),
+            &self.b[i],
+            &self.q[i],
+            m_out,
+            p_out,
+        )
+    }
+
+    /// Update with regime `i`'s emission `C̃_i, d_i, R_i` (and the
+    /// precomputed `C̃_iᵀ`); `Err(pivot)` if the innovation covariance is not PD.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn update(
+        &self,
+        i: usize,
+        ws: &mut crate::kern::Ws,
+        m_pred: &[f64],
+        p_pred: &[f64],
+        y: &[f64],
+        m_out: &mut [f64],
+        p_out: &mut [f64],
+    ) -> Result<f64, usize> {
+        crate::kern::update_t(
+            ws,
+            m_pred,
+            p_pred,
+            y,
+            &self.c[i],
+            Some(&self.ct[i]),
+            &self.d[i],
+            &self.r[i],
+            m_out,
+            p_out,
+        )
+    }
+
     /// Validate the model and the observations, then stack.
     pub(crate) fn new(model: &SldsModel, y: ArrayView2<f64>) -> Result<Self, InferError> {
         model.validate()?;

@@ -4,7 +4,7 @@ use ndarray::{Array2, Array3, ArrayView1, ArrayView2};
 
 use crate::config::ViterbiConfig;
 use crate::engine::{Engine, EngineKind, ObjectiveKind, SldsPosterior, SuffStats};
-use crate::kern::{self, Ws};
+use crate::kern::Ws;
 use crate::lds::PathLds;
 use crate::model::Prepared;
 use crate::{InferError, SldsModel};
@@ -72,14 +72,11 @@ impl ViterbiCore {
                         f64::NEG_INFINITY
                     };
                 } else {
-                    kern::predict_t(
+                    self.prep.predict(
+                        i,
                         &mut self.ws,
                         &self.m[j * p..(j + 1) * p],
                         &self.pc[j * pp..(j + 1) * pp],
-                        &self.prep.a[i],
-                        Some(&self.prep.at[i]),
-                        &self.prep.b[i],
-                        &self.prep.q[i],
                         mp,
                         ppred,
                     );
@@ -100,23 +97,22 @@ impl ViterbiCore {
         for i in 0..s {
             for j in 0..nj {
                 let h = i * s + j;
-                self.hl[h] = kern::update_t(
-                    &mut self.ws,
-                    &self.hm_pred[h * p..(h + 1) * p],
-                    &self.hp_pred[h * pp..(h + 1) * pp],
-                    &self.ybuf,
-                    &self.prep.c[i],
-                    Some(&self.prep.ct[i]),
-                    &self.prep.d[i],
-                    &self.prep.r[i],
-                    &mut self.hm[h * p..(h + 1) * p],
-                    &mut self.hp[h * pp..(h + 1) * pp],
-                )
-                .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
-                    t: self.t,
-                    regime: i,
-                    pivot,
-                })?;
+                self.hl[h] = self
+                    .prep
+                    .update(
+                        i,
+                        &mut self.ws,
+                        &self.hm_pred[h * p..(h + 1) * p],
+                        &self.hp_pred[h * pp..(h + 1) * pp],
+                        &self.ybuf,
+                        &mut self.hm[h * p..(h + 1) * p],
+                        &mut self.hp[h * pp..(h + 1) * pp],
+                    )
+                    .map_err(|pivot| InferError::InnovationNotPositiveDefinite {
+                        t: self.t,
+                        regime: i,
+                        pivot,
+                    })?;
             }
         }
         Ok(())
