@@ -48,7 +48,11 @@ fn main() {
     let start = std::time::Instant::now();
     let mut ll = 0.0;
     for _ in 0..reps {
+        let s0 = std::time::Instant::now();
         ll += model.smooth(y.view()).unwrap().log_likelihood;
+        if std::env::var("EACH").is_ok() {
+            eprintln!("{:.3}", s0.elapsed().as_secs_f64() / t as f64 * 1e6);
+        }
     }
     let el = start.elapsed().as_secs_f64();
     println!(

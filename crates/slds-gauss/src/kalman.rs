@@ -13,6 +13,9 @@ use ndarray::{
 use crate::dense;
 use crate::error::{shape_err, GaussError};
 use crate::gaussian::LN_2PI;
+#[cfg(target_arch = "x86_64")]
+use crate::simd::Avx2;
+use crate::simd::{Kern, Portable};
 
 /// Scratch space of the kernels.
 #[derive(Debug, Clone, Default)]
@@ -162,7 +165,7 @@ fn check2(param: &str, v: &ArrayView2<f64>, r: usize, c: usize) -> Result<(), Ga
 /// `mp = a m + b`, `pp = a p aᵀ + q` (symmetrised).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn predict_impl<const K: usize>(
+fn predict_impl<const K: usize, B: Kern>(
     m: &[f64],
     p: &[f64],
     a: &[f64],
@@ -188,8 +191,8 @@ fn predict_impl<const K: usize>(
             &atb[..nn]
         }
     };
-    dense::matmul_slice(p, at, &mut t2[..nn], n, n, n);
-    dense::matmul_slice(a, &t2[..nn], pp, n, n, n);
+    B::matmul(p, at, &mut t2[..nn], n, n, n);
+    B::matmul(a, &t2[..nn], pp, n, n, n);
     for i in 0..nn {
         pp[i] += q[i];
     }
@@ -199,7 +202,7 @@ fn predict_impl<const K: usize>(
 /// Update with all `mo` rows of `y` observed.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn update_impl<const K: usize, const L: usize>(
+fn update_impl<const K: usize, const L: usize, B: Kern>(
     mp: &[f64],
     pp: &[f64],
     y: &[f64],
@@ -235,7 +238,7 @@ fn update_impl<const K: usize, const L: usize>(
         e[i] = y[i] - d[i] - acc;
     }
     // U = C P⁻, S = U Cᵀ + R
-    dense::matmul_slice(c, pp, u, mo, n, n);
+    B::matmul(c, pp, u, mo, n, n);
     let ct: &[f64] = match ct_pre {
         Some(x) => &x[..n * mo],
         None => {
@@ -243,7 +246,7 @@ fn update_impl<const K: usize, const L: usize>(
             ct
         }
     };
-    dense::matmul_slice(u, ct, s, mo, n, mo);
+    B::matmul(u, ct, s, mo, n, mo);
     for i in 0..mo * mo {
         s[i] += r[i];
     }
@@ -251,8 +254,8 @@ fn update_impl<const K: usize, const L: usize>(
     dense::cholesky_slice(s, mo, ls)
         .map_err(|pivot| GaussError::InnovationNotPositiveDefinite { step: None, pivot })?;
     // W = L⁻¹ U, z = L⁻¹ e
-    dense::solve_lower_slice(ls, mo, u, n);
-    dense::solve_lower_slice(ls, mo, e, 1);
+    B::solve_lower(ls, mo, u, n);
+    B::solve_lower(ls, mo, e, 1);
     // m = m⁻ + Wᵀ z ; P = P⁻ − Wᵀ W
     m_out[..n].copy_from_slice(&mp[..n]);
     for k in 0..mo {
@@ -262,7 +265,7 @@ fn update_impl<const K: usize, const L: usize>(
             m_out[j] += wk[j] * zk;
         }
     }
-    dense::matmul_tn_slice(u, u, p_out, mo, n, n);
+    B::gram_tn(u, p_out, mo, n);
     for i in 0..n * n {
         p_out[i] = pp[i] - p_out[i];
     }
@@ -335,7 +338,7 @@ pub(crate) fn update_raw(
 /// One RTS step; see [`rts_step_into`].
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn rts_impl<const K: usize>(
+fn rts_impl<const K: usize, B: Kern>(
     mf: &[f64],
     pf: &[f64],
     a: &[f64],
@@ -364,9 +367,9 @@ fn rts_impl<const K: usize>(
     dense::cholesky_slice(ppn, n, lp)
         .map_err(|pivot| GaussError::PredictedNotPositiveDefinite { step: None, pivot })?;
     // Gᵀ = P⁻⁻¹ A P  (two triangular solves)
-    dense::matmul_slice(a, pf, gt, n, n, n);
-    dense::solve_lower_slice(lp, n, gt, n);
-    dense::solve_lower_t_slice(lp, n, gt, n);
+    B::matmul(a, pf, gt, n, n, n);
+    B::solve_lower(lp, n, gt, n);
+    B::solve_lower_t(lp, n, gt, n);
     // mean
     for i in 0..n {
         dm[i] = msn[i] - mpn[i];
@@ -383,14 +386,14 @@ fn rts_impl<const K: usize>(
     for i in 0..nn {
         dd[i] = psn[i] - ppn[i];
     }
-    dense::matmul_slice(dd, gt, ee, n, n, n);
-    dense::matmul_tn_slice(gt, ee, ps, n, n, n);
+    B::matmul(dd, gt, ee, n, n, n);
+    B::matmul_tn(gt, ee, ps, n, n, n);
     for i in 0..nn {
         ps[i] += pf[i];
     }
     dense::symmetrise_slice(ps, n);
     // Cov(x_{t+1}, x_t | Y) = Ps⁺ Gᵀ
-    dense::matmul_slice(psn, gt, cross, n, n, n);
+    B::matmul(psn, gt, cross, n, n, n);
     Ok(())
 }
 
@@ -401,25 +404,25 @@ fn rts_impl<const K: usize>(
 // (no FMA contraction, so results are bit-identical to the SSE2 path).
 
 macro_rules! dispatch_n {
-    ($f:ident, $n:expr, ($($arg:expr),*)) => {
+    ($f:ident, $b:ty, $n:expr, ($($arg:expr),*)) => {
         match $n {
-            1 => $f::<1>($($arg),*),
-            2 => $f::<2>($($arg),*),
-            3 => $f::<3>($($arg),*),
-            4 => $f::<4>($($arg),*),
-            5 => $f::<5>($($arg),*),
-            6 => $f::<6>($($arg),*),
-            7 => $f::<7>($($arg),*),
-            8 => $f::<8>($($arg),*),
-            9 => $f::<9>($($arg),*),
-            10 => $f::<10>($($arg),*),
-            11 => $f::<11>($($arg),*),
-            12 => $f::<12>($($arg),*),
-            13 => $f::<13>($($arg),*),
-            14 => $f::<14>($($arg),*),
-            15 => $f::<15>($($arg),*),
-            16 => $f::<16>($($arg),*),
-            _ => $f::<0>($($arg),*),
+            1 => $f::<1, $b>($($arg),*),
+            2 => $f::<2, $b>($($arg),*),
+            3 => $f::<3, $b>($($arg),*),
+            4 => $f::<4, $b>($($arg),*),
+            5 => $f::<5, $b>($($arg),*),
+            6 => $f::<6, $b>($($arg),*),
+            7 => $f::<7, $b>($($arg),*),
+            8 => $f::<8, $b>($($arg),*),
+            9 => $f::<9, $b>($($arg),*),
+            10 => $f::<10, $b>($($arg),*),
+            11 => $f::<11, $b>($($arg),*),
+            12 => $f::<12, $b>($($arg),*),
+            13 => $f::<13, $b>($($arg),*),
+            14 => $f::<14, $b>($($arg),*),
+            15 => $f::<15, $b>($($arg),*),
+            16 => $f::<16, $b>($($arg),*),
+            _ => $f::<0, $b>($($arg),*),
         }
     };
 }
@@ -440,13 +443,13 @@ macro_rules! multiversion {
     ($(#[$meta:meta])* $vis:vis fn $name:ident / $generic:ident / $avx:ident => $imp:ident ($($arg:ident : $ty:ty),*) -> $ret:ty ; n = $n:ident) => {
         #[allow(clippy::too_many_arguments)]
         fn $generic($($arg: $ty),*) -> $ret {
-            dispatch_n!($imp, $n, ($($arg),*))
+            dispatch_n!($imp, Portable, $n, ($($arg),*))
         }
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
         #[allow(clippy::too_many_arguments)]
         unsafe fn $avx($($arg: $ty),*) -> $ret {
-            dispatch_n!($imp, $n, ($($arg),*))
+            dispatch_n!($imp, Avx2, $n, ($($arg),*))
         }
         $(#[$meta])*
         #[allow(clippy::too_many_arguments)]
@@ -475,7 +478,7 @@ multiversion!(
 /// dimension when they are equal (the common square case), else dynamic.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn update_sq<const K: usize>(
+fn update_sq<const K: usize, B: Kern>(
     mp: &[f64],
     pp: &[f64],
     y: &[f64],
@@ -490,9 +493,9 @@ fn update_sq<const K: usize>(
     sc: &mut Scratch,
 ) -> Result<f64, GaussError> {
     if K != 0 && mo == K {
-        update_impl::<K, K>(mp, pp, y, c, ct_pre, d, r, n, mo, m_out, p_out, sc)
+        update_impl::<K, K, B>(mp, pp, y, c, ct_pre, d, r, n, mo, m_out, p_out, sc)
     } else {
-        update_impl::<K, 0>(mp, pp, y, c, ct_pre, d, r, n, mo, m_out, p_out, sc)
+        update_impl::<K, 0, B>(mp, pp, y, c, ct_pre, d, r, n, mo, m_out, p_out, sc)
     }
 }
 

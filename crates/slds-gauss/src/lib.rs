@@ -37,6 +37,7 @@ mod error;
 mod gaussian;
 mod kalman;
 mod lgssm;
+mod simd;
 
 pub use banded::{BandedPosterior, BlockBanded};
 pub use error::GaussError;

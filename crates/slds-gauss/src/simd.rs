@@ -1,0 +1,373 @@
+//! Back ends of the small dense products inside the Kalman kernels.
+//!
+//! The kernels in `kalman.rs` are written once, generic over a [`Kern`]:
+//! [`Portable`] forwards to the loops of [`crate::dense`] (which the compiler
+//! vectorises as well as it can), [`Avx2`] uses explicit AVX2 register-blocked
+//! products when the number of columns is a multiple of 4 up to 16 (two output
+//! rows at a time, accumulators held in registers), and the portable loops
+//! otherwise.
+//!
+//! Every output element is computed with the same operations in the same
+//! order in both back ends (`0 + a₀b₀ + a₁b₁ + …`, separate multiply and add,
+//! no fused multiply-add), so the two give bit-identical results and the choice
+//! made at run time never changes a number.
+
+use crate::dense;
+
+/// Small dense products on row-major slices (see the functions of
+/// [`crate::dense`] of the same names for the contracts).
+pub(crate) trait Kern {
+    /// `c = a b`, `a: r × k`, `b: k × cc`.
+    fn matmul(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc: usize);
+    /// `c = aᵀ b`, `a: k × r`, `b: k × cc`.
+    fn matmul_tn(a: &[f64], b: &[f64], c: &mut [f64], k: usize, r: usize, cc: usize);
+    /// `c = aᵀ a`, `a: k × r`, `c: r × r`: the lower triangle is computed and
+    /// mirrored (bit-identical to the full product, whose `(i, j)` and
+    /// `(j, i)` entries are the same sums of the same products).
+    fn gram_tn(a: &[f64], c: &mut [f64], k: usize, r: usize);
+    /// Solve `l x = b` in place, `b: n × ncols`.
+    fn solve_lower(l: &[f64], n: usize, b: &mut [f64], ncols: usize);
+    /// Solve `lᵀ x = b` in place, `b: n × ncols`.
+    fn solve_lower_t(l: &[f64], n: usize, b: &mut [f64], ncols: usize);
+}
+
+/// The portable loops of [`crate::dense`].
+pub(crate) struct Portable;
+
+impl Kern for Portable {
+    #[inline(always)]
+    fn matmul(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc: usize) {
+        dense::matmul_slice(a, b, c, r, k, cc)
+    }
+    #[inline(always)]
+    fn matmul_tn(a: &[f64], b: &[f64], c: &mut [f64], k: usize, r: usize, cc: usize) {
+        dense::matmul_tn_slice(a, b, c, k, r, cc)
+    }
+    #[inline(always)]
+    fn gram_tn(a: &[f64], c: &mut [f64], k: usize, r: usize) {
+        gram_tn_portable(a, c, k, r)
+    }
+    #[inline(always)]
+    fn solve_lower(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
+        dense::solve_lower_slice(l, n, b, ncols)
+    }
+    #[inline(always)]
+    fn solve_lower_t(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
+        dense::solve_lower_t_slice(l, n, b, ncols)
+    }
+}
+
+/// Lower triangle of `aᵀ a` in the order of [`dense::matmul_tn_slice`], mirrored.
+#[inline(always)]
+fn gram_tn_portable(a: &[f64], c: &mut [f64], k: usize, r: usize) {
+    for i in 0..r {
+        let ci = &mut c[i * r..i * r + i + 1];
+        for v in ci.iter_mut() {
+            *v = 0.0;
+        }
+        for l in 0..k {
+            let al = &a[l * r..(l + 1) * r];
+            let ali = al[i];
+            for j in 0..=i {
+                ci[j] += ali * al[j];
+            }
+        }
+    }
+    for i in 0..r {
+        for j in 0..i {
+            c[j * r + i] = c[i * r + j];
+        }
+    }
+}
+
+/// Explicit AVX2 products; only used inside functions compiled with AVX2
+/// enabled, after a run-time check.
+#[cfg(target_arch = "x86_64")]
+pub(crate) struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl Kern for Avx2 {
+    #[inline(always)]
+    fn matmul(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc: usize) {
+        assert!(a.len() >= r * k && b.len() >= k * cc && c.len() >= r * cc);
+        // SAFETY: Avx2 is only instantiated behind a run-time AVX2 check; the
+        // slice lengths were checked above.
+        unsafe {
+            if !avx::mm(a.as_ptr(), k, 1, b.as_ptr(), c.as_mut_ptr(), r, k, cc) {
+                dense::matmul_slice(a, b, c, r, k, cc)
+            }
+        }
+    }
+    #[inline(always)]
+    fn matmul_tn(a: &[f64], b: &[f64], c: &mut [f64], k: usize, r: usize, cc: usize) {
+        assert!(a.len() >= r * k && b.len() >= k * cc && c.len() >= r * cc);
+        // SAFETY: as in `matmul`.
+        unsafe {
+            if !avx::mm(a.as_ptr(), 1, r, b.as_ptr(), c.as_mut_ptr(), r, k, cc) {
+                dense::matmul_tn_slice(a, b, c, k, r, cc)
+            }
+        }
+    }
+    #[inline(always)]
+    fn gram_tn(a: &[f64], c: &mut [f64], k: usize, r: usize) {
+        // the full product is already register-blocked; computing only the
+        // lower triangle would not save whole vectors at these sizes
+        Self::matmul_tn(a, a, c, k, r, r)
+    }
+    #[inline(always)]
+    fn solve_lower(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
+        assert!(l.len() >= n * n && b.len() >= n * ncols);
+        // SAFETY: as in `matmul`.
+        unsafe {
+            if !avx::trsm_lower(l.as_ptr(), n, b.as_mut_ptr(), ncols, false) {
+                dense::solve_lower_slice(l, n, b, ncols)
+            }
+        }
+    }
+    #[inline(always)]
+    fn solve_lower_t(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
+        assert!(l.len() >= n * n && b.len() >= n * ncols);
+        // SAFETY: as in `matmul`.
+        unsafe {
+            if !avx::trsm_lower(l.as_ptr(), n, b.as_mut_ptr(), ncols, true) {
+                dense::solve_lower_t_slice(l, n, b, ncols)
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    use std::arch::x86_64::*;
+
+    /// `c = op(a) b` where `op(a)[i, l] = a[i·si + l·sl]` (`si = k, sl = 1`:
+    /// `a`; `si = 1, sl = r`: `aᵀ`), `b: k × cc`, `c: r × cc`. Returns
+    /// `false` (doing nothing) unless `cc ∈ {4, 8, 12, 16}`.
+    ///
+    /// # Safety
+    /// AVX2 available; the pointers valid for the stated shapes.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn mm(
+        a: *const f64,
+        si: usize,
+        sl: usize,
+        b: *const f64,
+        c: *mut f64,
+        r: usize,
+        k: usize,
+        cc: usize,
+    ) -> bool {
+        match cc {
+            4 => mm_v::<1>(a, si, sl, b, c, r, k),
+            8 => mm_v::<2>(a, si, sl, b, c, r, k),
+            12 => mm_v::<3>(a, si, sl, b, c, r, k),
+            16 => mm_v::<4>(a, si, sl, b, c, r, k),
+            _ => return false,
+        }
+        true
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn mm_v<const V: usize>(
+        a: *const f64,
+        si: usize,
+        sl: usize,
+        b: *const f64,
+        c: *mut f64,
+        r: usize,
+        k: usize,
+    ) {
+        let cc = 4 * V;
+        let mut i = 0;
+        while i + 2 <= r {
+            let mut acc0 = [_mm256_setzero_pd(); V];
+            let mut acc1 = [_mm256_setzero_pd(); V];
+            let a0 = a.add(i * si);
+            let a1 = a.add((i + 1) * si);
+            for l in 0..k {
+                let x0 = _mm256_broadcast_sd(&*a0.add(l * sl));
+                let x1 = _mm256_broadcast_sd(&*a1.add(l * sl));
+                let bl = b.add(l * cc);
+                for v in 0..V {
+                    let bv = _mm256_loadu_pd(bl.add(4 * v));
+                    acc0[v] = _mm256_add_pd(acc0[v], _mm256_mul_pd(x0, bv));
+                    acc1[v] = _mm256_add_pd(acc1[v], _mm256_mul_pd(x1, bv));
+                }
+            }
+            for v in 0..V {
+                _mm256_storeu_pd(c.add(i * cc + 4 * v), acc0[v]);
+                _mm256_storeu_pd(c.add((i + 1) * cc + 4 * v), acc1[v]);
+            }
+            i += 2;
+        }
+        if i < r {
+            let mut acc0 = [_mm256_setzero_pd(); V];
+            let a0 = a.add(i * si);
+            for l in 0..k {
+                let x0 = _mm256_broadcast_sd(&*a0.add(l * sl));
+                let bl = b.add(l * cc);
+                for v in 0..V {
+                    let bv = _mm256_loadu_pd(bl.add(4 * v));
+                    acc0[v] = _mm256_add_pd(acc0[v], _mm256_mul_pd(x0, bv));
+                }
+            }
+            for v in 0..V {
+                _mm256_storeu_pd(c.add(i * cc + 4 * v), acc0[v]);
+            }
+        }
+    }
+
+    /// Triangular solve in place with the lower factor `l` (`n × n`):
+    /// `l x = b` (`trans = false`, rows top-down) or `lᵀ x = b` (`trans`,
+    /// bottom-up), `b: n × ncols`. Returns `false` (doing nothing) unless
+    /// `ncols ∈ {4, 8, 12, 16}`.
+    ///
+    /// # Safety
+    /// AVX2 available; the pointers valid for the stated shapes.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn trsm_lower(
+        l: *const f64,
+        n: usize,
+        b: *mut f64,
+        ncols: usize,
+        trans: bool,
+    ) -> bool {
+        match (ncols, trans) {
+            (4, false) => trsm_v::<1, false>(l, n, b),
+            (8, false) => trsm_v::<2, false>(l, n, b),
+            (12, false) => trsm_v::<3, false>(l, n, b),
+            (16, false) => trsm_v::<4, false>(l, n, b),
+            (4, true) => trsm_v::<1, true>(l, n, b),
+            (8, true) => trsm_v::<2, true>(l, n, b),
+            (12, true) => trsm_v::<3, true>(l, n, b),
+            (16, true) => trsm_v::<4, true>(l, n, b),
+            _ => return false,
+        }
+        true
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn trsm_v<const V: usize, const T: bool>(l: *const f64, n: usize, b: *mut f64) {
+        let cc = 4 * V;
+        for step in 0..n {
+            let i = if T { n - 1 - step } else { step };
+            let bi = b.add(i * cc);
+            let mut acc = [_mm256_setzero_pd(); V];
+            for v in 0..V {
+                acc[v] = _mm256_loadu_pd(bi.add(4 * v));
+            }
+            // same order as dense::solve_lower(_t)_slice: k ascending
+            let (lo, hi) = if T { (i + 1, n) } else { (0, i) };
+            for k in lo..hi {
+                let lik = if T {
+                    *l.add(k * n + i)
+                } else {
+                    *l.add(i * n + k)
+                };
+                let x = _mm256_set1_pd(lik);
+                let bk = b.add(k * cc);
+                for v in 0..V {
+                    let bv = _mm256_loadu_pd(bk.add(4 * v));
+                    acc[v] = _mm256_sub_pd(acc[v], _mm256_mul_pd(x, bv));
+                }
+            }
+            let inv = _mm256_set1_pd(1.0 / *l.add(i * n + i));
+            for v in 0..V {
+                _mm256_storeu_pd(bi.add(4 * v), _mm256_mul_pd(acc[v], inv));
+            }
+        }
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+
+    fn fill(len: usize, seed: u64) -> Vec<f64> {
+        // small deterministic pseudo-random values (no RNG dependency needed)
+        let mut x = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (0..len)
+            .map(|_| {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+            })
+            .collect()
+    }
+
+    fn lower(n: usize, seed: u64) -> Vec<f64> {
+        let mut l = fill(n * n, seed);
+        for i in 0..n {
+            for j in i + 1..n {
+                l[i * n + j] = 0.0;
+            }
+            l[i * n + i] = 1.0 + l[i * n + i].abs();
+        }
+        l
+    }
+
+    /// The AVX2 back end gives the same bits as the portable loops, for the
+    /// register-blocked column counts and for the fallback ones.
+    #[test]
+    fn avx2_matches_portable_bit_for_bit() {
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: nothing to compare");
+            return;
+        }
+        for r in [1usize, 2, 3, 7, 8, 9, 16] {
+            for k in [1usize, 3, 8, 16] {
+                for cc in [1usize, 3, 4, 8, 12, 16, 20] {
+                    let a = fill(r * k, (r * 100 + k * 10 + cc) as u64);
+                    let b = fill(k * cc, (r + k * 7 + cc * 13) as u64);
+                    let (mut c0, mut c1) = (vec![0.0; r * cc], vec![1.0; r * cc]);
+                    Portable::matmul(&a, &b, &mut c0, r, k, cc);
+                    Avx2::matmul(&a, &b, &mut c1, r, k, cc);
+                    assert_eq!(c0, c1, "matmul r={r} k={k} cc={cc}");
+                    // aᵀ b with a: k × r
+                    Portable::matmul_tn(&a, &b, &mut c0, k, r, cc);
+                    Avx2::matmul_tn(&a, &b, &mut c1, k, r, cc);
+                    assert_eq!(c0, c1, "matmul_tn r={r} k={k} cc={cc}");
+                }
+                let a = fill(k * r, (r * 31 + k) as u64);
+                let (mut g0, mut g1, mut full) =
+                    (vec![0.0; r * r], vec![2.0; r * r], vec![3.0; r * r]);
+                Portable::gram_tn(&a, &mut g0, k, r);
+                Avx2::gram_tn(&a, &mut g1, k, r);
+                dense::matmul_tn_slice(&a, &a, &mut full, k, r, r);
+                assert_eq!(g0, g1, "gram r={r} k={k}");
+                assert_eq!(g0, full, "gram vs full product r={r} k={k}");
+            }
+        }
+        for n in [1usize, 2, 5, 8, 16] {
+            let l = lower(n, n as u64);
+            for ncols in [1usize, 4, 8, 12, 16, 5] {
+                let b = fill(n * ncols, (n * ncols) as u64 + 5);
+                let (mut x0, mut x1) = (b.clone(), b.clone());
+                Portable::solve_lower(&l, n, &mut x0, ncols);
+                Avx2::solve_lower(&l, n, &mut x1, ncols);
+                assert_eq!(x0, x1, "solve_lower n={n} ncols={ncols}");
+                let (mut x0, mut x1) = (b.clone(), b.clone());
+                Portable::solve_lower_t(&l, n, &mut x0, ncols);
+                Avx2::solve_lower_t(&l, n, &mut x1, ncols);
+                assert_eq!(x0, x1, "solve_lower_t n={n} ncols={ncols}");
+                // and it is a solve: l x = b
+                let mut back = vec![0.0; n * ncols];
+                let mut lt = vec![0.0; n * n];
+                dense::transpose_slice(&l, n, n, &mut lt);
+                dense::matmul_slice(&lt, &x0, &mut back, n, n, ncols);
+                for (u, v) in back.iter().zip(&b) {
+                    assert!((u - v).abs() < 1e-12, "lᵀ x = b: {u} vs {v}");
+                }
+            }
+        }
+    }
+}
