@@ -142,13 +142,13 @@ mod avx {
 
     /// `c = op(a) b` where `op(a)[i, l] = a[i·si + l·sl]` (`si = k, sl = 1`:
     /// `a`; `si = 1, sl = r`: `aᵀ`), `b: k × cc`, `c: r × cc`. Returns
-    /// `false` (doing nothing) unless `cc ∈ {4, 8, 12, 16}`.
+    /// `false` (doing nothing) unless `cc ∈ {4, 8, 12, 16}`. Inlined into the
+    /// size-specialised kernels, so that the match and the loop bounds fold.
     ///
     /// # Safety
     /// AVX2 available; the pointers valid for the stated shapes.
     #[allow(clippy::too_many_arguments)]
-    #[inline]
-    #[target_feature(enable = "avx2")]
+    #[inline(always)]
     pub(super) unsafe fn mm(
         a: *const f64,
         si: usize,
@@ -228,8 +228,7 @@ mod avx {
     ///
     /// # Safety
     /// AVX2 available; the pointers valid for the stated shapes.
-    #[inline]
-    #[target_feature(enable = "avx2")]
+    #[inline(always)]
     pub(super) unsafe fn trsm_lower(
         l: *const f64,
         n: usize,
