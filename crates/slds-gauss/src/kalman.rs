@@ -873,6 +873,21 @@ pub fn collapse_slice(
     check_len("covs", covs, k * n * n)?;
     check_len("m", m, n)?;
     check_len("p", p, n * n)?;
+    collapse_raw(weights, means, covs, n, m, p);
+    Ok(())
+}
+
+/// Moment-matching collapse on slices; see [`collapse_slice`].
+#[inline(always)]
+fn collapse_impl<const K: usize, B: Kern>(
+    weights: &[f64],
+    means: &[f64],
+    covs: &[f64],
+    n: usize,
+    m: &mut [f64],
+    p: &mut [f64],
+) {
+    let n = if K == 0 { n } else { K };
     m[..n].fill(0.0);
     p[..n * n].fill(0.0);
     for (kk, &w) in weights.iter().enumerate() {
@@ -900,5 +915,10 @@ pub fn collapse_slice(
         }
     }
     dense::symmetrise_slice(p, n);
-    Ok(())
 }
+
+multiversion!(
+    /// Collapse on row-major slices (see [`collapse_slice`]).
+    fn collapse_raw / collapse_generic / collapse_avx2 => collapse_impl(
+        weights: &[f64], means: &[f64], covs: &[f64], n: usize, m: &mut [f64], p: &mut [f64]) -> (); n = n
+);

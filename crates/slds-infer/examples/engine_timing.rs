@@ -2,7 +2,8 @@
 //! of the slds-gauss filter + RTS smoother (N = M = 8), for a shared machine:
 //! CPU time is this thread's run time from `/proc/thread-self/schedstat`.
 //!
-//! `cargo run --release -p slds-infer --example engine_timing [reps]`
+//! `cargo run --release -p slds-infer --example engine_timing [reps] [only]`
+//! (`only`: run just the cases whose name starts with it, e.g. `gpb2`).
 use std::time::Instant;
 
 use ndarray::{Array1, Array2};
@@ -52,6 +53,8 @@ fn main() {
         .nth(1)
         .and_then(|v| v.parse().ok())
         .unwrap_or(5);
+    let only = std::env::args().nth(2).unwrap_or_default();
+    let run = |name: &str| name.starts_with(only.as_str());
     let t = 10_000;
     // slds-gauss filter + RTS (same model as benches/kalman.rs of slds-gauss)
     for (n, m) in [(8usize, 8usize), (16, 8)] {
@@ -69,6 +72,9 @@ fn main() {
         let mdl =
             Lgssm::time_invariant(init, a, Array1::zeros(n), spd(&mut rng, n, 0.1), em).unwrap();
         let (_, y) = mdl.sample(t, &mut rng).unwrap();
+        if !run("gauss") {
+            continue;
+        }
         let (w, c) = time(reps * 4, t, || {
             std::hint::black_box(mdl.smooth(y.view()).unwrap());
         });
@@ -78,16 +84,22 @@ fn main() {
     let mut rng = ChaCha8Rng::seed_from_u64(42);
     let model = random_model(&mut rng, s, n, m, 1, 1.0);
     let y = model.sample(t, &mut rng).y;
-    let (w, c) = time(reps, t, || {
-        std::hint::black_box(Gpb2Config::default().infer(&model, y.view()).unwrap());
-    });
-    println!("gpb2 S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
-    let (w, c) = time(reps, t, || {
-        std::hint::black_box(ViterbiConfig::default().infer(&model, y.view()).unwrap());
-    });
-    println!("viterbi S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
-    let (w, c) = time(reps, t, || {
-        std::hint::black_box(Gpb1Config::default().infer(&model, y.view()).unwrap());
-    });
-    println!("gpb1 S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+    if run("gpb2") {
+        let (w, c) = time(reps, t, || {
+            std::hint::black_box(Gpb2Config::default().infer(&model, y.view()).unwrap());
+        });
+        println!("gpb2 S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+    }
+    if run("viterbi") {
+        let (w, c) = time(reps, t, || {
+            std::hint::black_box(ViterbiConfig::default().infer(&model, y.view()).unwrap());
+        });
+        println!("viterbi S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+    }
+    if run("gpb1") {
+        let (w, c) = time(reps, t, || {
+            std::hint::black_box(Gpb1Config::default().infer(&model, y.view()).unwrap());
+        });
+        println!("gpb1 S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+    }
 }

@@ -125,42 +125,38 @@ impl SuffStats {
         let p = ez.len();
         let p1 = p + 1;
         self.w[i] += w;
+        // zipped row iterators: no bounds checks in the inner loops, which
+        // the compiler vectorises
+        #[inline(always)]
+        fn axpy(dst: &mut [f64], w: f64, src: &[f64]) {
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d += w * *s;
+            }
+        }
         {
             let sx = self.s_x_xbar.as_slice_mut().expect("standard layout");
             let sx = &mut sx[i * n * p1..(i + 1) * n * p1];
-            for a in 0..n {
-                let row = &mut sx[a * p1..(a + 1) * p1];
-                let src = &zzp[a * p..(a + 1) * p];
-                for b in 0..p {
-                    row[b] += w * src[b];
-                }
-                row[p] += w * ez[a];
+            for ((row, src), e) in sx.chunks_exact_mut(p1).zip(zzp.chunks_exact(p)).zip(ez) {
+                axpy(&mut row[..p], w, src);
+                row[p] += w * *e;
             }
         }
         {
             let sb = self.s_xbar_xbar.as_slice_mut().expect("standard layout");
             let sb = &mut sb[i * p1 * p1..(i + 1) * p1 * p1];
-            for a in 0..p {
-                let row = &mut sb[a * p1..(a + 1) * p1];
-                let src = &zpzp[a * p..(a + 1) * p];
-                for b in 0..p {
-                    row[b] += w * src[b];
-                }
-                row[p] += w * ezp[a];
+            let (body, last) = sb.split_at_mut(p * p1);
+            for ((row, src), e) in body.chunks_exact_mut(p1).zip(zpzp.chunks_exact(p)).zip(ezp) {
+                axpy(&mut row[..p], w, src);
+                row[p] += w * *e;
             }
-            let last = &mut sb[p * p1..(p + 1) * p1];
-            for b in 0..p {
-                last[b] += w * ezp[b];
-            }
+            axpy(&mut last[..p], w, ezp);
             last[p] += w;
         }
         {
             let sxx = self.s_xx.as_slice_mut().expect("standard layout");
             let sxx = &mut sxx[i * n * n..(i + 1) * n * n];
-            for a in 0..n {
-                for b in 0..n {
-                    sxx[a * n + b] += w * zz[a * p + b];
-                }
+            for (row, src) in sxx.chunks_exact_mut(n).zip(zz.chunks_exact(p)) {
+                axpy(row, w, &src[..n]);
             }
         }
     }

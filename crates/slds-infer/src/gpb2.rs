@@ -248,6 +248,7 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
     let mut colw = vec![0.0; s];
     let mut fp_j = vec![0.0; s * pp];
     let mut zz = vec![0.0; pp];
+    let mut zz_next = vec![0.0; s * pp];
     let mut zzp = vec![0.0; pp];
     let mut zpzp = vec![0.0; pp];
     let mut mix_m = vec![0.0; p];
@@ -293,6 +294,14 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
                 &f_p[(tt * s + j) * pk..(tt * s + j + 1) * pk],
                 p,
                 &mut fp_j[j * pp..(j + 1) * pp],
+            );
+        }
+        // E[z_{t+1} z_{t+1}ᵀ | s_{t+1} = k], shared by the S pairs (j, k)
+        for k in 0..s {
+            second(
+                &ms_next[k * p..(k + 1) * p],
+                &ps_next[k * pp..(k + 1) * pp],
+                &mut zz_next[k * pp..(k + 1) * pp],
             );
         }
         // U[j,k] from the FILTERED weights M_t (Kim's approximation)
@@ -343,11 +352,11 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
                 // statistics for the step t -> t+1 in regime k, weight Ms_{t,t+1}[j,k]
                 let ez = &ms_next[k * p..(k + 1) * p];
                 let ezp = &hm[h * p..(h + 1) * p];
-                second(ez, &ps_next[k * pp..(k + 1) * pp], &mut zz);
+                let zz = &zz_next[k * pp..(k + 1) * pp];
                 second(ezp, &hp[h * pp..(h + 1) * pp], &mut zpzp);
                 zzp.copy_from_slice(&hv[h * pp..(h + 1) * pp]);
                 kern::add_outer(&mut zzp, 1.0, ez, ezp);
-                stats.add_transition(k, mst[h], n, ez, ezp, &zz, &zzp, &zpzp);
+                stats.add_transition(k, mst[h], n, ez, ezp, zz, &zzp, &zpzp);
                 xi[[j, k]] += mst[h];
             }
         }
