@@ -251,7 +251,7 @@ fn update_impl<const K: usize, const L: usize, B: Kern>(
         s[i] += r[i];
     }
     dense::symmetrise_slice(s, mo);
-    dense::cholesky_slice(s, mo, ls)
+    B::cholesky(s, mo, ls)
         .map_err(|pivot| GaussError::InnovationNotPositiveDefinite { step: None, pivot })?;
     // W = L⁻¹ U, z = L⁻¹ e
     B::solve_lower(ls, mo, u, n);
@@ -364,7 +364,7 @@ fn rts_impl<const K: usize, B: Kern>(
         &mut ee[..nn],
         &mut dm[..n],
     );
-    dense::cholesky_slice(ppn, n, lp)
+    B::cholesky(ppn, n, lp)
         .map_err(|pivot| GaussError::PredictedNotPositiveDefinite { step: None, pivot })?;
     // Gᵀ = P⁻⁻¹ A P  (two triangular solves)
     B::matmul(a, pf, gt, n, n, n);

@@ -25,6 +25,9 @@ pub(crate) trait Kern {
     /// mirrored (bit-identical to the full product, whose `(i, j)` and
     /// `(j, i)` entries are the same sums of the same products).
     fn gram_tn(a: &[f64], c: &mut [f64], k: usize, r: usize);
+    /// Cholesky factor `l` of the lower triangle of `a` (`n × n`); see
+    /// [`dense::cholesky_slice`].
+    fn cholesky(a: &[f64], n: usize, l: &mut [f64]) -> Result<(), usize>;
     /// Solve `l x = b` in place, `b: n × ncols`.
     fn solve_lower(l: &[f64], n: usize, b: &mut [f64], ncols: usize);
     /// Solve `lᵀ x = b` in place, `b: n × ncols`.
@@ -35,6 +38,10 @@ pub(crate) trait Kern {
 pub(crate) struct Portable;
 
 impl Kern for Portable {
+    #[inline(always)]
+    fn cholesky(a: &[f64], n: usize, l: &mut [f64]) -> Result<(), usize> {
+        dense::cholesky_slice(a, n, l)
+    }
     #[inline(always)]
     fn matmul(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc: usize) {
         dense::matmul_slice(a, b, c, r, k, cc)
@@ -87,6 +94,20 @@ pub(crate) struct Avx2;
 
 #[cfg(target_arch = "x86_64")]
 impl Kern for Avx2 {
+    #[inline(always)]
+    fn cholesky(a: &[f64], n: usize, l: &mut [f64]) -> Result<(), usize> {
+        assert!(a.len() >= n * n && l.len() >= n * n);
+        // SAFETY: as in `matmul`.
+        unsafe {
+            match n {
+                4 => avx::chol_v::<1>(a.as_ptr(), l.as_mut_ptr()),
+                8 => avx::chol_v::<2>(a.as_ptr(), l.as_mut_ptr()),
+                12 => avx::chol_v::<3>(a.as_ptr(), l.as_mut_ptr()),
+                16 => avx::chol_v::<4>(a.as_ptr(), l.as_mut_ptr()),
+                _ => dense::cholesky_slice(a, n, l),
+            }
+        }
+    }
     #[inline(always)]
     fn matmul(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc: usize) {
         assert!(a.len() >= r * k && b.len() >= k * cc && c.len() >= r * cc);
@@ -221,6 +242,66 @@ mod avx {
         }
     }
 
+    /// Right-looking Cholesky of the lower triangle of `a` (`n = 4V`) on a
+    /// symmetric working copy held in registers row by row: step `j` scales
+    /// row `j` right of the diagonal by `1 / l_jj` (these are the `l_kj`)
+    /// and subtracts `l_ij · l_kj` from every later row. Each entry sees the
+    /// same subtractions in the same order (`k = 0, 1, …`) and the same final
+    /// multiplication by `1 / l_jj` as in the left-looking
+    /// [`crate::dense::cholesky_slice`], so the factor is bit-identical.
+    ///
+    /// # Safety
+    /// AVX2 available; `a` and `l` valid for `n × n`.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn chol_v<const V: usize>(a: *const f64, l: *mut f64) -> Result<(), usize> {
+        let n = 4 * V;
+        // symmetric working copy from the lower triangle (stack, 2 KiB at most)
+        let mut w = [0.0f64; 256];
+        for i in 0..n {
+            for j in 0..=i {
+                let v = *a.add(i * n + j);
+                w[i * n + j] = v;
+                w[j * n + i] = v;
+            }
+        }
+        let wp = w.as_mut_ptr();
+        for v in 0..n * n {
+            *l.add(v) = 0.0;
+        }
+        let mut r = [0.0f64; 16];
+        for j in 0..n {
+            let s = w[j * n + j];
+            if s.is_nan() || s <= 0.0 || !s.is_finite() {
+                return Err(j);
+            }
+            let d = s.sqrt();
+            *l.add(j * n + j) = d;
+            let inv = 1.0 / d;
+            // r_k = l_kj for k > j, 0 elsewhere
+            for k in 0..n {
+                r[k] = if k > j { w[j * n + k] * inv } else { 0.0 };
+            }
+            for k in j + 1..n {
+                *l.add(k * n + j) = r[k];
+            }
+            let rp = r.as_ptr();
+            let mut rv = [_mm256_setzero_pd(); V];
+            for v in 0..V {
+                rv[v] = _mm256_loadu_pd(rp.add(4 * v));
+            }
+            for i in j + 1..n {
+                let x = _mm256_set1_pd(r[i]);
+                let wi = wp.add(i * n);
+                for v in 0..V {
+                    let cur = _mm256_loadu_pd(wi.add(4 * v));
+                    _mm256_storeu_pd(wi.add(4 * v), _mm256_sub_pd(cur, _mm256_mul_pd(x, rv[v])));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Triangular solve in place with the lower factor `l` (`n × n`):
     /// `l x = b` (`trans = false`, rows top-down) or `lᵀ x = b` (`trans`,
     /// bottom-up), `b: n × ncols`. Returns `false` (doing nothing) unless
@@ -345,6 +426,45 @@ mod tests {
                 assert_eq!(g0, g1, "gram r={r} k={k}");
                 assert_eq!(g0, full, "gram vs full product r={r} k={k}");
             }
+        }
+        for n in [1usize, 3, 4, 5, 8, 12, 16] {
+            // SPD a = g gᵀ + I, stored with garbage in the strict upper
+            // triangle (the factorisation must read the lower one only)
+            let g = fill(n * n, 77 + n as u64);
+            let mut a = vec![0.0; n * n];
+            let mut gt = vec![0.0; n * n];
+            dense::transpose_slice(&g, n, n, &mut gt);
+            dense::matmul_slice(&g, &gt, &mut a, n, n, n);
+            for i in 0..n {
+                a[i * n + i] += 1.0;
+                for j in i + 1..n {
+                    a[i * n + j] = 1e3 * (i + j) as f64;
+                }
+            }
+            let (mut l0, mut l1) = (vec![5.0; n * n], vec![6.0; n * n]);
+            assert_eq!(Portable::cholesky(&a, n, &mut l0), Ok(()));
+            assert_eq!(Avx2::cholesky(&a, n, &mut l1), Ok(()));
+            assert_eq!(l0, l1, "cholesky n={n}");
+            // l lᵀ reproduces the lower triangle of a
+            let mut lt = vec![0.0; n * n];
+            dense::transpose_slice(&l0, n, n, &mut lt);
+            let mut back = vec![0.0; n * n];
+            dense::matmul_slice(&l0, &lt, &mut back, n, n, n);
+            for i in 0..n {
+                for j in 0..=i {
+                    assert!((back[i * n + j] - a[i * n + j]).abs() < 1e-10 * (1.0 + a[i * n + i]));
+                }
+            }
+            // the same failing pivot for an indefinite matrix
+            let mut bad = a.clone();
+            let k = n / 2;
+            bad[k * n + k] = -1.0;
+            assert_eq!(
+                Portable::cholesky(&bad, n, &mut l0),
+                Avx2::cholesky(&bad, n, &mut l1),
+                "failing pivot n={n}"
+            );
+            assert!(Avx2::cholesky(&bad, n, &mut l1).is_err());
         }
         for n in [1usize, 2, 5, 8, 16] {
             let l = lower(n, n as u64);
