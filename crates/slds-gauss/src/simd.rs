@@ -242,11 +242,14 @@ mod avx {
         }
     }
 
-    /// Right-looking Cholesky of the lower triangle of `a` (`n = 4V`) on a
-    /// symmetric working copy held in registers row by row: step `j` scales
-    /// row `j` right of the diagonal by `1 / l_jj` (these are the `l_kj`)
-    /// and subtracts `l_ij · l_kj` from every later row. Each entry sees the
-    /// same subtractions in the same order (`k = 0, 1, …`) and the same final
+    /// Right-looking Cholesky of the lower triangle of `a` (`n = 4V`).
+    ///
+    /// The working copy `W = aᵀ` holds column `j` of the lower triangle in
+    /// row `j`, right of the diagonal (the strict lower part of `W`, i.e. the
+    /// upper triangle of `a`, is never read). Step `j` scales row `j` by
+    /// `1 / l_jj` (the `l_kj`, `k > j`; zero elsewhere) and subtracts
+    /// `l_ij · l_kj` from every later row. Each entry sees the same
+    /// subtractions in the same order (`m = 0, 1, …`) and the same final
     /// multiplication by `1 / l_jj` as in the left-looking
     /// [`crate::dense::cholesky_slice`], so the factor is bit-identical.
     ///
@@ -256,47 +259,50 @@ mod avx {
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn chol_v<const V: usize>(a: *const f64, l: *mut f64) -> Result<(), usize> {
         let n = 4 * V;
-        // symmetric working copy from the lower triangle (stack, 2 KiB at most)
-        let mut w = [0.0f64; 256];
-        for i in 0..n {
-            for j in 0..=i {
-                let v = *a.add(i * n + j);
-                w[i * n + j] = v;
-                w[j * n + i] = v;
+        // W = aᵀ and R (row j = column j of the factor); stack, 2 KiB each
+        // (uninitialised: every entry read below is written first; a memset
+        // of both buffers would cost as much as the factorisation)
+        let mut w = std::mem::MaybeUninit::<[f64; 256]>::uninit();
+        let mut rr = std::mem::MaybeUninit::<[f64; 256]>::uninit();
+        let wp = w.as_mut_ptr() as *mut f64;
+        let rp = rr.as_mut_ptr() as *mut f64;
+        for j in 0..n {
+            for k in 0..n {
+                *wp.add(j * n + k) = *a.add(k * n + j);
             }
         }
-        let wp = w.as_mut_ptr();
-        for v in 0..n * n {
-            *l.add(v) = 0.0;
-        }
-        let mut r = [0.0f64; 16];
+        let lane = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
         for j in 0..n {
-            let s = w[j * n + j];
+            let s = *wp.add(j * n + j);
             if s.is_nan() || s <= 0.0 || !s.is_finite() {
                 return Err(j);
             }
             let d = s.sqrt();
-            *l.add(j * n + j) = d;
-            let inv = 1.0 / d;
-            // r_k = l_kj for k > j, 0 elsewhere
-            for k in 0..n {
-                r[k] = if k > j { w[j * n + k] * inv } else { 0.0 };
-            }
-            for k in j + 1..n {
-                *l.add(k * n + j) = r[k];
-            }
-            let rp = r.as_ptr();
+            let inv = _mm256_set1_pd(1.0 / d);
+            let jv = _mm256_set1_pd(j as f64);
+            // r_k = l_kj = W[j][k] / l_jj for k > j, 0 for k ≤ j
             let mut rv = [_mm256_setzero_pd(); V];
+            let wj = wp.add(j * n);
             for v in 0..V {
-                rv[v] = _mm256_loadu_pd(rp.add(4 * v));
+                let idx = _mm256_add_pd(lane, _mm256_set1_pd((4 * v) as f64));
+                let keep = _mm256_cmp_pd::<_CMP_GT_OQ>(idx, jv);
+                rv[v] = _mm256_and_pd(keep, _mm256_mul_pd(_mm256_loadu_pd(wj.add(4 * v)), inv));
+                _mm256_storeu_pd(rp.add(j * n + 4 * v), rv[v]);
             }
+            *rp.add(j * n + j) = d;
             for i in j + 1..n {
-                let x = _mm256_set1_pd(r[i]);
+                let x = _mm256_set1_pd(*rp.add(j * n + i));
                 let wi = wp.add(i * n);
                 for v in 0..V {
                     let cur = _mm256_loadu_pd(wi.add(4 * v));
                     _mm256_storeu_pd(wi.add(4 * v), _mm256_sub_pd(cur, _mm256_mul_pd(x, rv[v])));
                 }
+            }
+        }
+        // L = lower triangle of Rᵀ
+        for k in 0..n {
+            for j in 0..n {
+                *l.add(k * n + j) = if j <= k { *rp.add(j * n + k) } else { 0.0 };
             }
         }
         Ok(())
