@@ -199,6 +199,74 @@ fn predict_impl<const K: usize, B: Kern>(
     dense::symmetrise_slice(pp, n);
 }
 
+/// Predict for a companion (stacked order-`order`) transition: the state is
+/// `z = [x_t; …; x_{t-order+1}]` (dimension `pd = order·n`),
+/// `Ã = [A_1 … A_order; I 0]`, `b̃ = [b; 0]`, `Q̃ = blkdiag(Q, 0)`. Only the
+/// top block row `a_top = [A_1 … A_order]` (`n × pd`) is multiplied; the
+/// shifted blocks are copies:
+/// `T = a_top P`, `P⁻[0,0] = T a_topᵀ + Q` (symmetrised),
+/// `P⁻[0, 1..] = T[:, ..pd-n]`, `P⁻[1.., 1..] = P[..pd-n, ..pd-n]`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn predict_comp_impl<const K: usize, B: Kern>(
+    m: &[f64],
+    p: &[f64],
+    a_top: &[f64],
+    at_top: Option<&[f64]>,
+    b: &[f64],
+    q: &[f64],
+    n: usize,
+    order: usize,
+    mp: &mut [f64],
+    pp: &mut [f64],
+    sc: &mut Scratch,
+) {
+    let n = if K == 0 { n } else { K };
+    let pd = order * n;
+    let rest = pd - n;
+    dense::matvec_slice(a_top, m, mp, n, pd);
+    for i in 0..n {
+        mp[i] += b[i];
+    }
+    mp[n..pd].copy_from_slice(&m[..rest]);
+    let Scratch {
+        at: atb, t2, dd, ..
+    } = sc;
+    let t = &mut t2[..n * pd];
+    B::matmul(a_top, p, t, n, pd, pd);
+    let at: &[f64] = match at_top {
+        Some(x) => &x[..pd * n],
+        None => {
+            dense::transpose_slice(a_top, n, pd, &mut atb[..pd * n]);
+            &atb[..pd * n]
+        }
+    };
+    let tl = &mut dd[..n * n];
+    B::matmul(t, at, tl, n, pd, n);
+    for i in 0..n {
+        for j in 0..n {
+            pp[i * pd + j] = tl[i * n + j] + q[i * n + j];
+        }
+    }
+    for i in 0..n {
+        for j in 0..i {
+            let v = 0.5 * (pp[i * pd + j] + pp[j * pd + i]);
+            pp[i * pd + j] = v;
+            pp[j * pd + i] = v;
+        }
+    }
+    for i in 0..n {
+        for c in 0..rest {
+            let v = t[i * pd + c];
+            pp[i * pd + n + c] = v;
+            pp[(n + c) * pd + i] = v;
+        }
+    }
+    for r in 0..rest {
+        pp[(n + r) * pd + n..(n + r + 1) * pd].copy_from_slice(&p[r * pd..r * pd + rest]);
+    }
+}
+
 /// Update with all `mo` rows of `y` observed.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
@@ -472,6 +540,13 @@ multiversion!(
     pub(crate) fn predict_raw / predict_generic / predict_avx2 => predict_impl(
         m: &[f64], p: &[f64], a: &[f64], at_pre: Option<&[f64]>, b: &[f64], q: &[f64], n: usize,
         mp: &mut [f64], pp: &mut [f64], sc: &mut Scratch) -> (); n = n
+);
+
+multiversion!(
+    /// Companion-form predict on row-major slices (see [`predict_companion_slice`]).
+    fn predict_comp_raw / predict_comp_generic / predict_comp_avx2 => predict_comp_impl(
+        m: &[f64], p: &[f64], a_top: &[f64], at_top: Option<&[f64]>, b: &[f64], q: &[f64], n: usize,
+        order: usize, mp: &mut [f64], pp: &mut [f64], sc: &mut Scratch) -> (); n = n
 );
 
 /// `update_impl` with the observation dimension fixed to the state
@@ -763,6 +838,57 @@ pub fn predict_slice(
     check_len("p_pred", p_pred, nn)?;
     ws.sc.ensure(n, 0);
     predict_raw(m, p, a, a_t, b, q, n, m_pred, p_pred, &mut ws.sc);
+    Ok(())
+}
+
+/// Predict for a stacked order-`order` state `z = [x_t; …; x_{t-order+1}]`
+/// (dimension `pd = order·n`) under the companion transition
+/// `Ã = [A_1 … A_order; I 0 …]`, `b̃ = [b; 0]`, `Q̃ = blkdiag(Q, 0)`, given
+/// only the top block row `a_top = [A_1 … A_order]` (`n × pd`, row-major),
+/// `b` (`n`) and `Q` (`n × n`). Equal, up to rounding, to
+/// [`predict_slice`] with the full `Ã, b̃, Q̃`, at about a third of the cost
+/// for `order = 2` (the shifted blocks are copies).
+///
+/// `at_top`, if given, is the precomputed `a_topᵀ` (`pd × n`). `m, p` are
+/// the stacked mean (`pd`) and covariance (`pd × pd`). Errors:
+/// `ShapeMismatch` naming a slice that is too short; `InvalidLength` for
+/// `order = 0`. Does not allocate once `ws` is large enough.
+#[allow(clippy::too_many_arguments)]
+pub fn predict_companion_slice(
+    m: &[f64],
+    p: &[f64],
+    a_top: &[f64],
+    at_top: Option<&[f64]>,
+    b: &[f64],
+    q: &[f64],
+    n: usize,
+    order: usize,
+    m_pred: &mut [f64],
+    p_pred: &mut [f64],
+    ws: &mut KalmanWorkspace,
+) -> Result<(), GaussError> {
+    if order == 0 {
+        return Err(GaussError::InvalidLength {
+            param: "order".into(),
+            found: 0,
+            reason: "the stacking order must be at least 1".into(),
+        });
+    }
+    let pd = order * n;
+    check_len("m", m, pd)?;
+    check_len("p", p, pd * pd)?;
+    check_len("a_top", a_top, n * pd)?;
+    if let Some(at) = at_top {
+        check_len("at_top", at, pd * n)?;
+    }
+    check_len("b", b, n)?;
+    check_len("q", q, n * n)?;
+    check_len("m_pred", m_pred, pd)?;
+    check_len("p_pred", p_pred, pd * pd)?;
+    ws.sc.ensure(pd, 0);
+    predict_comp_raw(
+        m, p, a_top, at_top, b, q, n, order, m_pred, p_pred, &mut ws.sc,
+    );
     Ok(())
 }
 

@@ -8,7 +8,10 @@
 //!   [`collapse_into`], with a reusable [`KalmanWorkspace`], and their
 //!   row-major slice forms [`predict_slice`] / [`update_slice`] /
 //!   [`rts_slice`] / [`collapse_slice`] (optionally with precomputed
-//!   transposes `Aᵀ`, `Cᵀ`) for engines that keep their own buffers;
+//!   transposes `Aᵀ`, `Cᵀ`) for engines that keep their own buffers. They
+//!   are specialised for state dimensions up to 16 and, on x86-64 CPUs with
+//!   AVX2 (detected at run time), use register-blocked AVX2 products; the
+//!   results are bit-identical to the portable path;
 //! - the time-varying linear-Gaussian state-space model [`Lgssm`] with batch
 //!   [`Lgssm::filter`] / [`Lgssm::smooth`], sampling, and an O(1)-memory
 //!   [`StreamingFilter`];
@@ -46,8 +49,8 @@ pub use gaussian::{
     cholesky_into, psd_factor, Gaussian, LN_2PI, SYMMETRY_TOL,
 };
 pub use kalman::{
-    collapse_into, collapse_slice, predict_into, predict_slice, rts_slice, rts_step_into,
-    update_into, update_slice, KalmanWorkspace, WEIGHT_SUM_TOL,
+    collapse_into, collapse_slice, predict_companion_slice, predict_into, predict_slice, rts_slice,
+    rts_step_into, update_into, update_slice, KalmanWorkspace, WEIGHT_SUM_TOL,
 };
 pub use lgssm::{
     Dynamics, DynamicsSeq, Emission, EmissionSeq, FilterResult, Lgssm, SmootherResult,

@@ -424,3 +424,92 @@ fn cholesky_into_and_checks() {
         matches!(cholesky_into(a.view(), l2.view_mut()), Err(GaussError::ShapeMismatch { ref param, .. }) if param == "l")
     );
 }
+
+/// The companion-form predict equals the general predict with the full
+/// stacked `Ã = [A_1 … A_p; I 0]`, `b̃ = [b; 0]`, `Q̃ = blkdiag(Q, 0)`.
+#[test]
+fn companion_predict_matches_full_stacked_predict() {
+    let mut rng = ChaCha8Rng::seed_from_u64(91);
+    for n in [1usize, 3, 4, 8] {
+        for order in [1usize, 2, 3] {
+            let pd = n * order;
+            let a_top = randn(&mut rng, n, pd) * (0.5 / pd as f64).sqrt();
+            let b = Array1::from_shape_fn(n, |i| 0.1 * i as f64 - 0.2);
+            let q = rand_spd(&mut rng, n, 0.3);
+            let mut a = Array2::<f64>::zeros((pd, pd));
+            a.slice_mut(s![..n, ..]).assign(&a_top);
+            for k in n..pd {
+                a[[k, k - n]] = 1.0;
+            }
+            let mut bt = Array1::<f64>::zeros(pd);
+            bt.slice_mut(s![..n]).assign(&b);
+            let mut qt = Array2::<f64>::zeros((pd, pd));
+            qt.slice_mut(s![..n, ..n]).assign(&q);
+            let m = Array1::from_shape_fn(pd, |i| (i as f64).sin());
+            let p = rand_spd(&mut rng, pd, 0.5);
+            let mut ws = KalmanWorkspace::new(pd, 1);
+            let (mut m1, mut p1) = (vec![0.0; pd], vec![0.0; pd * pd]);
+            predict_slice(
+                m.as_slice().unwrap(),
+                p.as_slice().unwrap(),
+                a.as_slice().unwrap(),
+                None,
+                bt.as_slice().unwrap(),
+                qt.as_slice().unwrap(),
+                pd,
+                &mut m1,
+                &mut p1,
+                &mut ws,
+            )
+            .unwrap();
+            let (mut m2, mut p2) = (vec![0.0; pd], vec![0.0; pd * pd]);
+            let at_top = a_top.t().as_standard_layout().to_owned();
+            for at in [None, Some(at_top.as_slice().unwrap())] {
+                predict_companion_slice(
+                    m.as_slice().unwrap(),
+                    p.as_slice().unwrap(),
+                    a_top.as_slice().unwrap(),
+                    at,
+                    b.as_slice().unwrap(),
+                    q.as_slice().unwrap(),
+                    n,
+                    order,
+                    &mut m2,
+                    &mut p2,
+                    &mut ws,
+                )
+                .unwrap();
+                // the mean is the same sum in the same order
+                assert_eq!(m1, m2, "mean n={n} order={order}");
+                let scale = p1.iter().fold(0.0_f64, |s, v| s.max(v.abs()));
+                for (u, v) in p1.iter().zip(&p2) {
+                    assert!(
+                        (u - v).abs() <= 1e-13 * scale,
+                        "cov n={n} order={order}: {u} vs {v}"
+                    );
+                }
+                // exactly symmetric
+                for i in 0..pd {
+                    for j in 0..pd {
+                        assert_eq!(p2[i * pd + j], p2[j * pd + i]);
+                    }
+                }
+            }
+        }
+    }
+    // typed errors
+    let mut ws = KalmanWorkspace::new(2, 1);
+    let (mut mo, mut po) = (vec![0.0; 4], vec![0.0; 16]);
+    let err = predict_companion_slice(
+        &[0.0; 4], &[0.0; 16], &[0.0; 3], None, &[0.0; 2], &[0.0; 4], 2, 2, &mut mo, &mut po,
+        &mut ws,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("a_top"), "{err}");
+    let err = predict_companion_slice(
+        &[0.0; 4], &[0.0; 16], &[0.0; 8], None, &[0.0; 2], &[0.0; 4], 2, 0, &mut mo, &mut po,
+        &mut ws,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("order"), "{err}");
+}

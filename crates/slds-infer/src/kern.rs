@@ -75,6 +75,39 @@ pub(crate) fn predict_t(
     slds_gauss::predict_slice(m, p, a, at, b, q, ws.n, m_out, p_out, &mut ws.kw).expect(SIZED)
 }
 
+/// Companion-form predict for a stacked order-`order` state (base dimension
+/// `n`): `a_top = [A_1 … A_order]` (`n × n·order`), its transpose, `b`, `q`
+/// of the base state (see [`slds_gauss::predict_companion_slice`]).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn predict_companion(
+    ws: &mut Ws,
+    m: &[f64],
+    p: &[f64],
+    a_top: &[f64],
+    at_top: &[f64],
+    b: &[f64],
+    q: &[f64],
+    n: usize,
+    order: usize,
+    m_out: &mut [f64],
+    p_out: &mut [f64],
+) {
+    slds_gauss::predict_companion_slice(
+        m,
+        p,
+        a_top,
+        Some(at_top),
+        b,
+        q,
+        n,
+        order,
+        m_out,
+        p_out,
+        &mut ws.kw,
+    )
+    .expect(SIZED)
+}
+
 /// Measurement update; NaN entries of `y` are missing. Returns the log-likelihood
 /// increment, or `Err(pivot)` if the innovation covariance is not PD.
 #[allow(clippy::too_many_arguments)]

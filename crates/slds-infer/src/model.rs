@@ -510,6 +510,14 @@ pub(crate) struct Prepared {
     pub r: Vec<Vec<f64>>,
     pub log_pi0: Vec<f64>,
     pub log_z: Vec<f64>,
+    /// Dynamics order; for `order > 1` the predict uses the companion form
+    /// with the base-state blocks below.
+    pub order: usize,
+    /// `[A1_i … Ap_i]` (`n × p`), its transpose, `b_i`, `Q_i` (`n × n`).
+    pub a_top: Vec<Vec<f64>>,
+    pub at_top: Vec<Vec<f64>>,
+    pub b_top: Vec<Vec<f64>>,
+    pub q_top: Vec<Vec<f64>>,
 }
 
 fn flat2(a: &Array2<f64>) -> Vec<f64> {
@@ -529,17 +537,33 @@ impl Prepared {
         m_out: &mut [f64],
         p_out: &mut [f64],
     ) {
-        crate::kern::predict_t(
-            ws,
-            m,
-            p,
-            &self.a[i],
-            Some(&self.at[i]),
-            &self.b[i],
-            &self.q[i],
-            m_out,
-            p_out,
-        )
+        if self.order > 1 {
+            crate::kern::predict_companion(
+                ws,
+                m,
+                p,
+                &self.a_top[i],
+                &self.at_top[i],
+                &self.b_top[i],
+                &self.q_top[i],
+                self.n,
+                self.order,
+                m_out,
+                p_out,
+            )
+        } else {
+            crate::kern::predict_t(
+                ws,
+                m,
+                p,
+                &self.a[i],
+                Some(&self.at[i]),
+                &self.b[i],
+                &self.q[i],
+                m_out,
+                p_out,
+            )
+        }
     }
 
     /// Update with regime `i`'s emission `C̃_i, d_i, R_i` (and the
@@ -615,6 +639,15 @@ impl Prepared {
             r,
             log_pi0: model.chain.log_pi0().to_vec(),
             log_z: model.chain.log_transition().iter().copied().collect(),
+            order: model.order,
+            a_top: model.dynamics.iter().map(|d| flat2(&d.a)).collect(),
+            at_top: model
+                .dynamics
+                .iter()
+                .map(|d| flat2(&d.a.t().to_owned()))
+                .collect(),
+            b_top: model.dynamics.iter().map(|d| d.b.to_vec()).collect(),
+            q_top: model.dynamics.iter().map(|d| flat2(&d.q)).collect(),
         }
     }
 }

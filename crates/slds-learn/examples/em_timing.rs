@@ -4,7 +4,7 @@
 //! Minimum rather than mean: on a shared machine the minimum is the least
 //! disturbed estimate. The criterion bench `benches/em.rs` is the reference.
 //!
-//! `cargo run --release -p slds-learn --example em_timing [reps]`
+//! `cargo run --release -p slds-learn --example em_timing [reps] [engine]`
 use std::time::Instant;
 
 use ndarray::{Array2, ArrayView2};
@@ -29,6 +29,7 @@ fn main() {
         .nth(1)
         .and_then(|v| v.parse().ok())
         .unwrap_or(10);
+    let only = std::env::args().nth(2);
     let (s, n, p, t, seqs) = (4, 8, 2, 100, 18);
     let mut rng = ChaCha8Rng::seed_from_u64(2024);
     let mut model = random_model(&mut rng, s, n, n, p, 1.0);
@@ -41,6 +42,9 @@ fn main() {
     let data: Vec<Array2<f64>> = (0..seqs).map(|_| model.sample(t, &mut rng).y).collect();
     let views: Vec<ArrayView2<f64>> = data.iter().map(|y| y.view()).collect();
     for name in ["viterbi", "gpb2", "variational"] {
+        if only.as_deref().is_some_and(|o| o != name) {
+            continue;
+        }
         let engine = AnyEngine::from_name(name).expect("engine");
         let cfg = EmConfig::paper(engine.clone()).check().expect("config");
         let mut line = format!("{name:12}");
