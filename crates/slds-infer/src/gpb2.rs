@@ -17,23 +17,25 @@ use crate::lds::second;
 use crate::model::Prepared;
 use crate::{InferError, SldsModel};
 
+/// Lower triangle of the `n × n` matrix `p`, row by row, into `out`.
 pub(crate) fn pack(p: &[f64], n: usize, out: &mut [f64]) {
     let mut k = 0;
-    for i in 0..n {
-        for j in 0..=i {
-            out[k] = p[i * n + j];
-            k += 1;
-        }
+    for (i, row) in p.chunks_exact(n).take(n).enumerate() {
+        out[k..k + i + 1].copy_from_slice(&row[..=i]);
+        k += i + 1;
     }
 }
 
+/// Inverse of [`pack`] for a symmetric matrix: both triangles of `out`.
 pub(crate) fn unpack(pk: &[f64], n: usize, out: &mut [f64]) {
     let mut k = 0;
     for i in 0..n {
-        for j in 0..=i {
-            out[i * n + j] = pk[k];
-            out[j * n + i] = pk[k];
-            k += 1;
+        out[i * n..i * n + i + 1].copy_from_slice(&pk[k..k + i + 1]);
+        k += i + 1;
+    }
+    for i in 0..n {
+        for j in 0..i {
+            out[j * n + i] = out[i * n + j];
         }
     }
 }
