@@ -205,7 +205,8 @@ fn predict_impl<const K: usize, B: Kern>(
 /// top block row `a_top = [A_1 … A_order]` (`n × pd`) is multiplied; the
 /// shifted blocks are copies:
 /// `T = a_top P`, `P⁻[0,0] = T a_topᵀ + Q` (symmetrised),
-/// `P⁻[0, 1..] = T[:, ..pd-n]`, `P⁻[1.., 1..] = P[..pd-n, ..pd-n]`.
+/// `P⁻[0, 1..] = T[:, ..pd-n]`, `P⁻[1.., 1..] = P[..pd-n, ..pd-n]`
+/// (symmetrised).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn predict_comp_impl<const K: usize, B: Kern>(
@@ -262,8 +263,14 @@ fn predict_comp_impl<const K: usize, B: Kern>(
             pp[(n + c) * pd + i] = v;
         }
     }
+    // the shifted block, symmetrised like the rest (P may be symmetric only
+    // to within the validation tolerance)
     for r in 0..rest {
-        pp[(n + r) * pd + n..(n + r + 1) * pd].copy_from_slice(&p[r * pd..r * pd + rest]);
+        for c in 0..=r {
+            let v = 0.5 * (p[r * pd + c] + p[c * pd + r]);
+            pp[(n + r) * pd + n + c] = v;
+            pp[(n + c) * pd + n + r] = v;
+        }
     }
 }
 

@@ -8,10 +8,12 @@
 //!   [`collapse_into`], with a reusable [`KalmanWorkspace`], and their
 //!   row-major slice forms [`predict_slice`] / [`update_slice`] /
 //!   [`rts_slice`] / [`collapse_slice`] (optionally with precomputed
-//!   transposes `Aᵀ`, `Cᵀ`) for engines that keep their own buffers. They
-//!   are specialised for state dimensions up to 16 and, on x86-64 CPUs with
-//!   AVX2 (detected at run time), use register-blocked AVX2 products; the
-//!   results are bit-identical to the portable path;
+//!   transposes `Aᵀ`, `Cᵀ`) for engines that keep their own buffers, and
+//!   [`predict_companion_slice`] for stacked order-`p` states. They are
+//!   specialised for state dimensions up to 16 and compiled twice, for the
+//!   baseline CPU and for AVX2 (chosen at run time); on AVX2 the predict,
+//!   update and RTS kernels use explicit register-blocked products, solves
+//!   and Cholesky. The results are bit-identical either way;
 //! - the time-varying linear-Gaussian state-space model [`Lgssm`] with batch
 //!   [`Lgssm::filter`] / [`Lgssm::smooth`], sampling, and an O(1)-memory
 //!   [`StreamingFilter`];

@@ -21,9 +21,10 @@ pub(crate) trait Kern {
     fn matmul(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc: usize);
     /// `c = aᵀ b`, `a: k × r`, `b: k × cc`.
     fn matmul_tn(a: &[f64], b: &[f64], c: &mut [f64], k: usize, r: usize, cc: usize);
-    /// `c = aᵀ a`, `a: k × r`, `c: r × r`: the lower triangle is computed and
-    /// mirrored (bit-identical to the full product, whose `(i, j)` and
-    /// `(j, i)` entries are the same sums of the same products).
+    /// `c = aᵀ a`, `a: k × r`, `c: r × r`. [`Portable`] computes the lower
+    /// triangle and mirrors it, [`Avx2`] the full product; the results are
+    /// bit-identical, since the `(i, j)` and `(j, i)` entries are the same
+    /// sums of the same (commuted) products.
     fn gram_tn(a: &[f64], c: &mut [f64], k: usize, r: usize);
     /// Cholesky factor `l` of the lower triangle of `a` (`n × n`); see
     /// [`dense::cholesky_slice`].
@@ -87,15 +88,29 @@ fn gram_tn_portable(a: &[f64], c: &mut [f64], k: usize, r: usize) {
     }
 }
 
-/// Explicit AVX2 products; only used inside functions compiled with AVX2
-/// enabled, after a run-time check.
+/// Explicit AVX2 products. Contract (crate-internal): only used as the back
+/// end of the kernels that `kalman.rs` compiles with AVX2 enabled and calls
+/// after `is_x86_feature_detected!("avx2")`, and in tests behind the same
+/// check; debug builds assert it on every call.
 #[cfg(target_arch = "x86_64")]
 pub(crate) struct Avx2;
+
+/// Debug builds check the contract of [`Avx2`] (the CPU has AVX2) on
+/// every call; the check is a cached atomic load.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn debug_check_avx2() {
+    debug_assert!(
+        std::is_x86_feature_detected!("avx2"),
+        "Avx2 back end used on a CPU without AVX2"
+    );
+}
 
 #[cfg(target_arch = "x86_64")]
 impl Kern for Avx2 {
     #[inline(always)]
     fn cholesky(a: &[f64], n: usize, l: &mut [f64]) -> Result<(), usize> {
+        debug_check_avx2();
         assert!(a.len() >= n * n && l.len() >= n * n);
         // SAFETY: as in `matmul`.
         unsafe {
@@ -110,6 +125,7 @@ impl Kern for Avx2 {
     }
     #[inline(always)]
     fn matmul(a: &[f64], b: &[f64], c: &mut [f64], r: usize, k: usize, cc: usize) {
+        debug_check_avx2();
         assert!(a.len() >= r * k && b.len() >= k * cc && c.len() >= r * cc);
         // SAFETY: Avx2 is only instantiated behind a run-time AVX2 check; the
         // slice lengths were checked above.
@@ -121,6 +137,7 @@ impl Kern for Avx2 {
     }
     #[inline(always)]
     fn matmul_tn(a: &[f64], b: &[f64], c: &mut [f64], k: usize, r: usize, cc: usize) {
+        debug_check_avx2();
         assert!(a.len() >= r * k && b.len() >= k * cc && c.len() >= r * cc);
         // SAFETY: as in `matmul`.
         unsafe {
@@ -137,6 +154,7 @@ impl Kern for Avx2 {
     }
     #[inline(always)]
     fn solve_lower(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
+        debug_check_avx2();
         assert!(l.len() >= n * n && b.len() >= n * ncols);
         // SAFETY: as in `matmul`.
         unsafe {
@@ -147,6 +165,7 @@ impl Kern for Avx2 {
     }
     #[inline(always)]
     fn solve_lower_t(l: &[f64], n: usize, b: &mut [f64], ncols: usize) {
+        debug_check_avx2();
         assert!(l.len() >= n * n && b.len() >= n * ncols);
         // SAFETY: as in `matmul`.
         unsafe {
@@ -245,8 +264,9 @@ mod avx {
     /// Right-looking Cholesky of the lower triangle of `a` (`n = 4V`).
     ///
     /// The working copy `W = aᵀ` holds column `j` of the lower triangle in
-    /// row `j`, right of the diagonal (the strict lower part of `W`, i.e. the
-    /// upper triangle of `a`, is never read). Step `j` scales row `j` by
+    /// row `j`, right of the diagonal. The strict lower part of `W` (the
+    /// upper triangle of `a`) is loaded and updated with zero multipliers
+    /// but never feeds the factor, so garbage or NaN there does not matter. Step `j` scales row `j` by
     /// `1 / l_jj` (the `l_kj`, `k > j`; zero elsewhere) and subtracts
     /// `l_ij · l_kj` from every later row. Each entry sees the same
     /// subtractions in the same order (`m = 0, 1, …`) and the same final
@@ -484,7 +504,7 @@ mod tests {
                 Portable::solve_lower_t(&l, n, &mut x0, ncols);
                 Avx2::solve_lower_t(&l, n, &mut x1, ncols);
                 assert_eq!(x0, x1, "solve_lower_t n={n} ncols={ncols}");
-                // and it is a solve: l x = b
+                // and it is a solve: lᵀ x = b
                 let mut back = vec![0.0; n * ncols];
                 let mut lt = vec![0.0; n * n];
                 dense::transpose_slice(&l, n, n, &mut lt);

@@ -495,6 +495,36 @@ fn companion_predict_matches_full_stacked_predict() {
                     }
                 }
             }
+            // still exactly symmetric from a covariance that is symmetric
+            // only to within rounding
+            if pd > 1 {
+                let mut pa = p.clone();
+                pa[[pd - 1, 0]] *= 1.0 + 1e-12;
+                let rest = pd - n;
+                if rest > 1 {
+                    // inside the block that is shifted down
+                    pa[[rest - 1, 0]] *= 1.0 + 1e-12;
+                }
+                predict_companion_slice(
+                    m.as_slice().unwrap(),
+                    pa.as_slice().unwrap(),
+                    a_top.as_slice().unwrap(),
+                    None,
+                    b.as_slice().unwrap(),
+                    q.as_slice().unwrap(),
+                    n,
+                    order,
+                    &mut m2,
+                    &mut p2,
+                    &mut ws,
+                )
+                .unwrap();
+                for i in 0..pd {
+                    for j in 0..pd {
+                        assert_eq!(p2[i * pd + j], p2[j * pd + i], "n={n} order={order}");
+                    }
+                }
+            }
         }
     }
     // typed errors

@@ -124,6 +124,14 @@ impl SuffStats {
         }
         let p = ez.len();
         let p1 = p + 1;
+        debug_assert!(
+            ezp.len() == p
+                && zz.len() >= p * p
+                && zzp.len() >= n * p
+                && zpzp.len() >= p * p
+                && n <= p,
+            "add_transition: inconsistent moment lengths"
+        );
         self.w[i] += w;
         // zipped row iterators: no bounds checks in the inner loops, which
         // the compiler vectorises

@@ -44,22 +44,8 @@ impl Ws {
     }
 }
 
-/// `m_out = a m + b`, `p_out = a p aᵀ + q` (symmetrised).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn predict(
-    ws: &mut Ws,
-    m: &[f64],
-    p: &[f64],
-    a: &[f64],
-    b: &[f64],
-    q: &[f64],
-    m_out: &mut [f64],
-    p_out: &mut [f64],
-) {
-    predict_t(ws, m, p, a, None, b, q, m_out, p_out)
-}
-
-/// [`predict`] with the precomputed transpose `at = aᵀ` (if given).
+/// `m_out = a m + b`, `p_out = a p aᵀ + q` (symmetrised), with the
+/// precomputed transpose `at = aᵀ` (if given).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn predict_t(
     ws: &mut Ws,

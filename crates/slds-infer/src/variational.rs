@@ -247,10 +247,7 @@ impl Engine for VariationalConfig {
                     let (mut mp, mut pp) = (m.clone(), pc.clone());
                     for tt in 0..t {
                         if tt > 0 {
-                            kern::predict(
-                                &mut ws, &m, &pc, &prep.a[i], &prep.b[i], &prep.q[i], &mut mp,
-                                &mut pp,
-                            );
+                            prep.predict(i, &mut ws, &m, &pc, &mut mp, &mut pp);
                         } else {
                             mp.copy_from_slice(&m);
                             pp.copy_from_slice(&pc);
