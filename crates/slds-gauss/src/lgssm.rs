@@ -573,40 +573,9 @@ impl Lgssm {
             ));
         }
         self.check_len("filter.means", t_len)?;
-        let nn = n * n;
         let mut means = f.means.clone();
         let mut covs = f.covs.clone();
-        let mut cross = Array3::<f64>::zeros((t_len - 1, n, n));
-        let mut sc = Scratch::new(n, 0);
-        {
-            let fm = f.means.as_slice().expect("owned");
-            let fp = f.covs.as_slice().expect("owned");
-            let pm = f.pred_means.as_slice().expect("owned");
-            let pp = f.pred_covs.as_slice().expect("owned");
-            let sm = means.as_slice_mut().expect("owned");
-            let sp = covs.as_slice_mut().expect("owned");
-            let cr = cross.as_slice_mut().expect("owned");
-            for t in (0..t_len.saturating_sub(1)).rev() {
-                let d = self.dynamics_at(t + 1).expect("length checked");
-                let (sm_lo, sm_hi) = sm.split_at_mut((t + 1) * n);
-                let (sp_lo, sp_hi) = sp.split_at_mut((t + 1) * nn);
-                rts_raw(
-                    &fm[t * n..(t + 1) * n],
-                    &fp[t * nn..(t + 1) * nn],
-                    d.a.as_slice().expect("std"),
-                    &pm[(t + 1) * n..(t + 2) * n],
-                    &pp[(t + 1) * nn..(t + 2) * nn],
-                    &sm_hi[..n],
-                    &sp_hi[..nn],
-                    n,
-                    &mut sm_lo[t * n..],
-                    &mut sp_lo[t * nn..],
-                    &mut cr[t * nn..(t + 1) * nn],
-                    &mut sc,
-                )
-                .map_err(|err| err.at_step(t + 1))?;
-            }
-        }
+        let cross = self.rts_in_place(&mut means, &mut covs, &f.pred_means, &f.pred_covs)?;
         Ok(SmootherResult {
             means,
             covs,
@@ -617,58 +586,68 @@ impl Lgssm {
 
     /// Kalman filter followed by the RTS smoother.
     pub fn smooth(&self, y: ArrayView2<f64>) -> Result<SmootherResult, GaussError> {
-        let f = self.filter(y)?;
-        // smooth in place in the filter's buffers (no copy of the T × N × N
-        // filtered covariances): step t reads the filtered moments of t
-        // (staged into small buffers) and overwrites them with the smoothed.
         let FilterResult {
             mut means,
             mut covs,
             pred_means,
             pred_covs,
             log_likelihood,
-        } = f;
-        let (t_len, n) = means.dim();
-        let nn = n * n;
-        let mut cross = Array3::<f64>::zeros((t_len - 1, n, n));
-        let mut sc = Scratch::new(n, 0);
-        let mut mf = vec![0.0; n];
-        let mut pf = vec![0.0; nn];
-        {
-            let pm = pred_means.as_slice().expect("owned");
-            let pp = pred_covs.as_slice().expect("owned");
-            let sm = means.as_slice_mut().expect("owned");
-            let sp = covs.as_slice_mut().expect("owned");
-            let cr = cross.as_slice_mut().expect("owned");
-            for t in (0..t_len.saturating_sub(1)).rev() {
-                let d = self.dynamics_at(t + 1).expect("length checked");
-                let (sm_lo, sm_hi) = sm.split_at_mut((t + 1) * n);
-                let (sp_lo, sp_hi) = sp.split_at_mut((t + 1) * nn);
-                mf.copy_from_slice(&sm_lo[t * n..]);
-                pf.copy_from_slice(&sp_lo[t * nn..]);
-                rts_raw(
-                    &mf,
-                    &pf,
-                    d.a.as_slice().expect("std"),
-                    &pm[(t + 1) * n..(t + 2) * n],
-                    &pp[(t + 1) * nn..(t + 2) * nn],
-                    &sm_hi[..n],
-                    &sp_hi[..nn],
-                    n,
-                    &mut sm_lo[t * n..],
-                    &mut sp_lo[t * nn..],
-                    &mut cr[t * nn..(t + 1) * nn],
-                    &mut sc,
-                )
-                .map_err(|err| err.at_step(t + 1))?;
-            }
-        }
+        } = self.filter(y)?;
+        // smooth in the filter's buffers: no copy of the T × N × N covariances
+        let cross = self.rts_in_place(&mut means, &mut covs, &pred_means, &pred_covs)?;
         Ok(SmootherResult {
             means,
             covs,
             cross_covs: cross,
             log_likelihood,
         })
+    }
+
+    /// The RTS backward pass in place: `means`, `covs` hold the filtered
+    /// moments on entry and the smoothed ones on return; returns the lag-one
+    /// cross-covariances. Step `t` stages the filtered moments of `t` into
+    /// small buffers before overwriting them with the smoothed ones.
+    fn rts_in_place(
+        &self,
+        means: &mut Array2<f64>,
+        covs: &mut Array3<f64>,
+        pred_means: &Array2<f64>,
+        pred_covs: &Array3<f64>,
+    ) -> Result<Array3<f64>, GaussError> {
+        let (t_len, n) = means.dim();
+        let nn = n * n;
+        let mut cross = Array3::<f64>::zeros((t_len - 1, n, n));
+        let mut sc = Scratch::new(n, 0);
+        let mut mf = vec![0.0; n];
+        let mut pf = vec![0.0; nn];
+        let pm = pred_means.as_slice().expect("owned");
+        let pp = pred_covs.as_slice().expect("owned");
+        let sm = means.as_slice_mut().expect("owned");
+        let sp = covs.as_slice_mut().expect("owned");
+        let cr = cross.as_slice_mut().expect("owned");
+        for t in (0..t_len.saturating_sub(1)).rev() {
+            let d = self.dynamics_at(t + 1).expect("length checked");
+            let (sm_lo, sm_hi) = sm.split_at_mut((t + 1) * n);
+            let (sp_lo, sp_hi) = sp.split_at_mut((t + 1) * nn);
+            mf.copy_from_slice(&sm_lo[t * n..]);
+            pf.copy_from_slice(&sp_lo[t * nn..]);
+            rts_raw(
+                &mf,
+                &pf,
+                d.a.as_slice().expect("std"),
+                &pm[(t + 1) * n..(t + 2) * n],
+                &pp[(t + 1) * nn..(t + 2) * nn],
+                &sm_hi[..n],
+                &sp_hi[..nn],
+                n,
+                &mut sm_lo[t * n..],
+                &mut sp_lo[t * nn..],
+                &mut cr[t * nn..(t + 1) * nn],
+                &mut sc,
+            )
+            .map_err(|err| err.at_step(t + 1))?;
+        }
+        Ok(cross)
     }
 
     /// Draw `(x, y)` of length `t` (`t × N`, `t × M`). Errors: `InvalidLength`

@@ -510,13 +510,14 @@ pub(crate) struct Prepared {
     pub r: Vec<Vec<f64>>,
     pub log_pi0: Vec<f64>,
     pub log_z: Vec<f64>,
-    /// Dynamics order; for `order > 1` the predict uses the companion form
-    /// with the base-state blocks below.
+    /// Dynamics order; for `order > 1` the predict uses the companion form:
+    /// the top block row `[A1_i … Ap_i]` of `Ã_i` and the top of `b̃_i` are
+    /// prefixes of `a[i]` and `b[i]`; `Ã`'s shifted rows are not multiplied.
     pub order: usize,
-    /// `[A1_i … Ap_i]` (`n × p`), its transpose, `b_i`, `Q_i` (`n × n`).
-    pub a_top: Vec<Vec<f64>>,
+    /// `[A1_i … Ap_i]ᵀ` (`p × n`) and `Q_i` (`n × n`), the strided blocks of
+    /// `at[i]` and `q[i]` that the companion predict reads, kept contiguous
+    /// (empty for order 1).
     pub at_top: Vec<Vec<f64>>,
-    pub b_top: Vec<Vec<f64>>,
     pub q_top: Vec<Vec<f64>>,
 }
 
@@ -542,9 +543,9 @@ impl Prepared {
                 ws,
                 m,
                 p,
-                &self.a_top[i],
+                &self.a[i][..self.n * self.p],
                 &self.at_top[i],
-                &self.b_top[i],
+                &self.b[i][..self.n],
                 &self.q_top[i],
                 self.n,
                 self.order,
@@ -640,14 +641,20 @@ impl Prepared {
             log_pi0: model.chain.log_pi0().to_vec(),
             log_z: model.chain.log_transition().iter().copied().collect(),
             order: model.order,
-            a_top: model.dynamics.iter().map(|d| flat2(&d.a)).collect(),
-            at_top: model
-                .dynamics
-                .iter()
-                .map(|d| flat2(&d.a.t().to_owned()))
-                .collect(),
-            b_top: model.dynamics.iter().map(|d| d.b.to_vec()).collect(),
-            q_top: model.dynamics.iter().map(|d| flat2(&d.q)).collect(),
+            at_top: if model.order > 1 {
+                model
+                    .dynamics
+                    .iter()
+                    .map(|d| flat2(&d.a.t().to_owned()))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            q_top: if model.order > 1 {
+                model.dynamics.iter().map(|d| flat2(&d.q)).collect()
+            } else {
+                Vec::new()
+            },
         }
     }
 }
