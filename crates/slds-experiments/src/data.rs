@@ -28,33 +28,87 @@ pub struct Corpus {
     pub synthetic: bool,
 }
 
-/// Loads `dir` (a `labels.tsv` data set) or, without it, the synthetic corpus.
-pub fn load_corpus(dir: Option<&Path>, seed: u64) -> Result<Corpus> {
-    match dir {
-        Some(d) => {
-            let opts = slds_figure::LoadOptions::default();
-            let ds: Dataset = slds_figure::load_dataset(d, &opts)
-                .with_context(|| format!("loading motion capture from {}", d.display()))?;
-            if ds.is_empty() {
-                bail!("{}: no sequences", d.display());
-            }
-            Ok(Corpus {
-                source: format!(
-                    "CMU motion capture in {} ({} sequences, {} frames at {} Hz after resampling)",
-                    d.display(),
-                    ds.len(),
-                    ds.total_frames(),
-                    ds.sequences[0].fps
-                ),
-                sequences: ds.sequences,
-                synthetic: false,
-            })
+/// The shipped converted CMU sequences, relative to the workspace root.
+pub const SHIPPED_DIR: &str = "fixtures/cmu-sagittal";
+
+/// The shipped converted CMU sequences (absolute path of this checkout).
+pub fn shipped_dir() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(SHIPPED_DIR)
+}
+
+/// The README of the shipped directory.
+const SHIPPED_README: &str = "# CMU walks and runs as 8-DOF sagittal sequences
+
+Converted by `cargo xtask fixtures` from the CMU motion capture files listed in
+`labels.tsv` (column `source`): 3-D forward kinematics of the ASF/AMC or BVH
+skeleton, projection into the sagittal plane along the walking direction, the
+8 pose channels of the paper's figure (torso_vx [m/s], torso_height [m], torso
+pitch, hips, knees, neck [rad]), resampled from 120 Hz to 30 Hz with a
+windowed-sinc low-pass (the same conversion as `slds convert`). One CSV per
+trial; `labels.tsv` gives subject, label, frame count, rate and the person's
+link lengths (m). `cargo xtask fixtures --check` regenerates them from the raw
+files when those are present and fails if they differ.
+
+The motion capture data is from mocap.cs.cmu.edu. The database was created
+with funding from NSF EIA-0196217.
+";
+
+/// The files of [`SHIPPED_DIR`] converted from the raw data set in `raw`
+/// (`(file name, contents)`).
+pub fn shipped_files(raw: &Path) -> Result<Vec<(String, String)>> {
+    let labels_path = raw.join("labels.tsv");
+    let text = std::fs::read_to_string(&labels_path)
+        .with_context(|| format!("reading {}", labels_path.display()))?;
+    let rows = slds_figure::parse_labels(&text, &labels_path.display().to_string())?;
+    let ds = slds_figure::load_dataset(raw, &slds_figure::LoadOptions::default())
+        .with_context(|| format!("loading motion capture from {}", raw.display()))?;
+    let names: Vec<String> = rows
+        .iter()
+        .map(|r| {
+            let stem = Path::new(&r.file)
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or("sequence");
+            format!("{stem}.csv")
+        })
+        .collect();
+    let sources: Vec<String> = rows.iter().map(|r| r.file.clone()).collect();
+    for (k, n) in names.iter().enumerate() {
+        if names[..k].contains(n) {
+            bail!(
+                "{}: two listed files convert to the same name {n}",
+                labels_path.display()
+            );
         }
-        None => {
+    }
+    let mut files = slds_figure::converted::converted_files(&ds, &names, &sources)?;
+    files.push(("README.md".into(), SHIPPED_README.into()));
+    Ok(files)
+}
+
+/// Where the experiments' data come from.
+#[derive(Clone, Debug)]
+pub enum DataSource {
+    /// The converted CMU sequences shipped in the repository ([`SHIPPED_DIR`]).
+    Shipped,
+    /// A directory with a `labels.tsv`: raw ASF/AMC/BVH files, or converted CSVs.
+    Dir(std::path::PathBuf),
+    /// The built-in synthetic corpus.
+    Synthetic,
+}
+
+/// Loads the corpus of `source`.
+pub fn load_corpus(source: &DataSource, seed: u64) -> Result<Corpus> {
+    let dir = match source {
+        DataSource::Shipped => shipped_dir(),
+        DataSource::Dir(d) => d.clone(),
+        DataSource::Synthetic => {
             let cfg = slds_figure::synthetic::SyntheticConfig::default();
             let opts = cfg.check().context("synthetic corpus options")?;
             let ds = slds_figure::synthetic::synthetic_corpus(&opts, seed);
-            Ok(Corpus {
+            return Ok(Corpus {
                 source: format!(
                     "the built-in SYNTHETIC walk/jog corpus ({} sequences of {} simulated people, seed {seed})",
                     ds.len(),
@@ -62,9 +116,31 @@ pub fn load_corpus(dir: Option<&Path>, seed: u64) -> Result<Corpus> {
                 ),
                 sequences: ds.sequences,
                 synthetic: true,
-            })
+            });
         }
+    };
+    let opts = slds_figure::LoadOptions::default();
+    let ds: Dataset = slds_figure::load_dataset(&dir, &opts)
+        .with_context(|| format!("loading motion capture from {}", dir.display()))?;
+    if ds.is_empty() {
+        bail!("{}: no sequences", dir.display());
     }
+    let shown = match source {
+        DataSource::Shipped => {
+            format!("{SHIPPED_DIR} (converted from the CMU files by `cargo xtask fixtures`)")
+        }
+        _ => dir.display().to_string(),
+    };
+    Ok(Corpus {
+        source: format!(
+            "CMU motion capture in {shown} ({} sequences, {} frames at {} Hz after resampling)",
+            ds.len(),
+            ds.total_frames(),
+            ds.sequences[0].fps
+        ),
+        sequences: ds.sequences,
+        synthetic: false,
+    })
 }
 
 /// Class index of a sequence.
@@ -201,7 +277,7 @@ mod tests {
     use super::*;
 
     fn corpus() -> Vec<MotionSequence> {
-        load_corpus(None, 7).unwrap().sequences
+        load_corpus(&DataSource::Synthetic, 7).unwrap().sequences
     }
 
     #[test]
@@ -244,5 +320,45 @@ mod tests {
             .mapv(f64::abs)
             .fold(0.0f64, |a, &b| a.max(b));
         assert!(err < 1e-9);
+    }
+
+    /// The shipped converted sequences equal a fresh conversion of the raw
+    /// CMU files (run `cargo xtask fixtures` when this fails), and loading
+    /// them gives the raw loader's sequences bit for bit.
+    #[test]
+    fn shipped_sequences_are_fresh() {
+        let raw = match std::env::var_os("SLDS_MOCAP_DIR") {
+            Some(d) => std::path::PathBuf::from(d),
+            None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/mocap/cmu"),
+        };
+        if !raw.join("labels.tsv").is_file() {
+            assert!(
+                std::env::var("CI").as_deref() != Ok("true"),
+                "CI=true but {} is absent",
+                raw.display()
+            );
+            eprintln!(
+                "shipped_sequences_are_fresh: skipped, {} not found",
+                raw.display()
+            );
+            return;
+        }
+        for (name, want) in shipped_files(&raw).unwrap() {
+            let path = shipped_dir().join(&name);
+            let have = std::fs::read_to_string(&path).unwrap_or_default();
+            assert!(
+                have == want,
+                "{} is stale: run `cargo xtask fixtures`",
+                path.display()
+            );
+        }
+        let a = load_corpus(&DataSource::Shipped, 0).unwrap();
+        let b = load_corpus(&DataSource::Dir(raw), 0).unwrap();
+        assert!(!a.synthetic && a.sequences.len() == b.sequences.len());
+        for (x, y) in a.sequences.iter().zip(&b.sequences) {
+            assert_eq!(x.data, y.data);
+            assert_eq!((x.label, &x.subject, x.fps), (y.label, &y.subject, y.fps));
+            assert_eq!(x.link_lengths, y.link_lengths);
+        }
     }
 }

@@ -8,6 +8,8 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
 mod data;
+mod diagnose;
+mod learning;
 mod paper;
 mod report;
 mod splice;
@@ -27,9 +29,13 @@ struct Cli {
 enum Cmd {
     /// The paper's experiments (§5): learning, classification, prediction, synthesis, cost.
     Paper {
-        /// Directory of labelled motion capture (with labels.tsv); default: the built-in synthetic corpus.
-        #[arg(long)]
+        /// Directory of labelled motion capture (a labels.tsv with raw ASF/AMC/BVH files or
+        /// converted CSVs); default: the converted CMU sequences shipped in fixtures/cmu-sagittal.
+        #[arg(long, conflicts_with = "synthetic")]
         data: Option<PathBuf>,
+        /// Use the built-in synthetic corpus instead of motion capture.
+        #[arg(long)]
+        synthetic: bool,
         /// Report directory.
         #[arg(long, default_value = "target/paper")]
         out: PathBuf,
@@ -45,8 +51,12 @@ enum Cmd {
     },
     /// The tracking experiment alone.
     Track {
-        #[arg(long)]
+        /// As for `paper`.
+        #[arg(long, conflicts_with = "synthetic")]
         data: Option<PathBuf>,
+        /// As for `paper`.
+        #[arg(long)]
+        synthetic: bool,
         #[arg(long, default_value = "target/track")]
         out: PathBuf,
         #[arg(long, default_value_t = 1)]
@@ -68,12 +78,35 @@ enum Cmd {
     },
 }
 
-/// Regenerates (or, with `check`, compares) the committed fixtures from
-/// `slds::fixtures::generate`. Paths are relative to the workspace root.
+/// Regenerates (or, with `check`, compares) the committed fixtures: the
+/// command-line fixtures of `slds::fixtures::generate`, and the converted CMU
+/// sequences of [`data::SHIPPED_DIR`] when the raw motion capture is present
+/// (`SLDS_MOCAP_DIR`, else `../shared/mocap/cmu`; required under `CI=true`).
+/// Paths are relative to the workspace root.
 fn fixtures(check: bool) -> Result<()> {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut files: Vec<(PathBuf, String)> = slds::fixtures::generate();
+    let raw = std::env::var_os("SLDS_MOCAP_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join("../shared/mocap/cmu"));
+    if raw.join("labels.tsv").is_file() {
+        for (name, text) in data::shipped_files(&raw)? {
+            files.push((PathBuf::from(data::SHIPPED_DIR).join(name), text));
+        }
+    } else if std::env::var("CI").as_deref() == Ok("true") {
+        anyhow::bail!(
+            "fixtures: CI=true but the raw motion capture {} is absent",
+            raw.display()
+        );
+    } else {
+        println!(
+            "fixtures: {} not found; the converted CMU sequences in {} were not regenerated",
+            raw.display(),
+            data::SHIPPED_DIR
+        );
+    }
     let mut stale = Vec::new();
-    for (rel, want) in slds::fixtures::generate() {
+    for (rel, want) in files {
         let path = root.join(&rel);
         let have = std::fs::read_to_string(&path).unwrap_or_default();
         if have == want {
@@ -99,18 +132,27 @@ fn fixtures(check: bool) -> Result<()> {
     Ok(())
 }
 
+fn source(data: Option<PathBuf>, synthetic: bool) -> data::DataSource {
+    match (data, synthetic) {
+        (_, true) => data::DataSource::Synthetic,
+        (Some(d), false) => data::DataSource::Dir(d),
+        (None, false) => data::DataSource::Shipped,
+    }
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
         Cmd::Paper {
             data,
+            synthetic,
             out,
             seed,
             quick,
             verify,
         } => {
             let args = paper::PaperArgs {
-                data,
+                data: source(data, synthetic),
                 out,
                 seed,
                 quick,
@@ -119,7 +161,12 @@ fn main() -> Result<()> {
             paper::run(&args)?;
             Ok(())
         }
-        Cmd::Track { data, out, seed } => paper::track_only(data.as_deref(), &out, seed),
+        Cmd::Track {
+            data,
+            synthetic,
+            out,
+            seed,
+        } => paper::track_only(&source(data, synthetic), &out, seed),
         Cmd::CheckEngines { short, seed } => {
             let t = std::time::Instant::now();
             let report = slds_infer::testing::check_engines(short, seed)

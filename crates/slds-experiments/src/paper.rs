@@ -5,7 +5,11 @@
 //! writes from the runs; the same seed gives the same numbers (wall times
 //! excepted).
 
-use crate::data::{class_name, class_of, load_corpus, subject_folds, Fold, Standardiser};
+use crate::data::{
+    class_name, class_of, load_corpus, subject_folds, DataSource, Fold, Standardiser,
+};
+use crate::diagnose::{one_step, JoinCounts, OneStep, TraceCheck};
+use crate::learning::{em_config, fit_tied_r, LearnKey, Variant, COV_FLOOR};
 use crate::splice::{draw_splice, frame_accuracy, mean_std, Splice, SpliceConfig};
 use anyhow::{bail, Context, Result};
 use ndarray::{Array2, ArrayView2, Axis};
@@ -17,26 +21,20 @@ use slds_figure::MotionSequence;
 use slds_infer::{
     block_labels, compose, path_block_labels, AnyEngine, Engine, EngineKind, SldsModel,
 };
-use slds_learn::{fit, init_from_hmm, EmConfig, InitConfig, Progress};
+use slds_learn::{fit, init_from_hmm, FitResult, InitConfig};
 use slds_markov::{CovarianceKind, GaussianHmm, HmmFitConfig};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Eigenvalue floor on `Q_i` and `R` in standardised units (a standard
-/// deviation of 1 % of the channel's), stated in the report.
-const COV_FLOOR: f64 = 1e-4;
-/// Dirichlet pseudo-count added to every transition count in the M-step.
-const DIRICHLET_ALPHA: f64 = 1.0;
-
-/// `(model kind, states, engine)`.
-type Key = (String, usize, String);
+/// `(model kind, states, engine, variant)`.
+type Key = (String, usize, String, String);
 
 /// Options of one run.
 #[derive(Clone, Debug)]
 pub struct PaperArgs {
-    /// Labelled motion capture, or `None` for the synthetic corpus.
-    pub data: Option<PathBuf>,
+    /// Where the data come from.
+    pub data: DataSource,
     /// Report directory.
     pub out: PathBuf,
     /// Seed of every random choice.
@@ -56,6 +54,11 @@ pub struct Plan {
     pub orders: Vec<usize>,
     /// E-step / segmentation engines.
     pub engines: Vec<String>,
+    /// The ablation's rows; the first is the baseline, `default_variant` the
+    /// configuration of the main tables.
+    pub variants: Vec<Variant>,
+    /// The variant of the main tables, figures, synthesis and tracking.
+    pub default_variant: String,
     /// Number of folds run (held out by subject).
     pub folds: usize,
     /// EM iteration cap.
@@ -74,15 +77,29 @@ pub struct Plan {
     pub splice_max_len: usize,
     /// Half-width of the B-spline blend at each join (frames).
     pub splice_blend: usize,
+    /// Frames within this distance of a join count as "near a join".
+    pub join_radius: usize,
 }
 
 impl Plan {
     fn new(quick: bool) -> Self {
         let sc = SpliceConfig::default();
+        let base = LearnKey::default();
+        let tied = LearnKey {
+            tied_r: true,
+            ..base
+        };
+        let variants = vec![
+            Variant::new("baseline", base, false),
+            Variant::new("+ tied R", tied, false),
+        ];
+        let default_variant = "baseline".to_string();
         Plan {
             states: if quick { vec![1, 2] } else { vec![1, 2, 4] },
             orders: vec![1, 2],
             engines: vec!["viterbi".into(), "gpb2".into(), "variational".into()],
+            variants,
+            default_variant,
             folds: if quick { 1 } else { 3 },
             em_iters: if quick { 4 } else { 15 },
             hmm_iters: if quick { 20 } else { 50 },
@@ -92,7 +109,26 @@ impl Plan {
             splice_min_len: sc.min_len,
             splice_max_len: sc.max_len,
             splice_blend: sc.blend,
+            join_radius: 4,
         }
+    }
+
+    /// The distinct learning configurations of the variants, in order.
+    fn learn_keys(&self) -> Vec<LearnKey> {
+        let mut keys: Vec<LearnKey> = Vec::new();
+        for v in &self.variants {
+            if !keys.contains(&v.learn) {
+                keys.push(v.learn);
+            }
+        }
+        keys
+    }
+
+    fn default(&self) -> &Variant {
+        self.variants
+            .iter()
+            .find(|v| v.name == self.default_variant)
+            .expect("the default variant is one of the variants")
     }
 }
 
@@ -109,6 +145,8 @@ pub struct LearnRecord {
     pub states: usize,
     /// E-step engine (`baum-welch` for the HMM).
     pub engine: String,
+    /// Learning configuration (SLDS only).
+    pub learn: Option<LearnKey>,
     /// Training sequences.
     pub sequences: usize,
     /// Iterations run.
@@ -119,6 +157,13 @@ pub struct LearnRecord {
     pub objective: f64,
     /// What the objective is.
     pub objective_kind: String,
+    /// The objective after every iteration (`trace[k]`: after `k` M-steps).
+    pub trace: Vec<f64>,
+    /// Falls of the objective along the trace.
+    pub trace_check: TraceCheck,
+    /// Whether the E-step is exact for this model (`S = 1`, or Baum–Welch),
+    /// so that the objective must never fall.
+    pub exact_e_step: bool,
     /// Wall time of the whole fit (s).
     pub seconds: f64,
 }
@@ -153,12 +198,16 @@ pub struct ClassRecord {
     pub states: usize,
     /// Segmentation engine (`viterbi` for the HMM).
     pub engine: String,
+    /// Ablation variant (`hmm` for the HMM).
+    pub variant: String,
     /// Mean frame accuracy.
     pub mean: f64,
     /// Standard deviation over splices.
     pub std: f64,
     /// Per-splice accuracies, fold-major.
     pub per_splice: Vec<f64>,
+    /// Frame counts split by distance to the nearest join, with the errors' direction.
+    pub joins: JoinCounts,
     /// Mean wall time of the segmentation, microseconds per frame.
     pub us_per_frame: f64,
 }
@@ -172,10 +221,15 @@ pub struct PredRecord {
     pub states: usize,
     /// Engine whose learned model predicts (the filter is GPB2's forward pass).
     pub learned_with: String,
+    /// Learning configuration (the variant's name; `hmm` for the HMM).
+    pub variant: String,
     /// Mean `log p(y_{t+1} | y_{0..t})` per frame (standardised units).
     pub loglik_per_frame: f64,
     /// RMSE of the predictive mean (standardised units, all channels).
     pub rmse: f64,
+    /// Mean of `eᵀ S⁻¹ e / M` over frames (1 = calibrated, > 1 over-confident;
+    /// NaN for the HMM, whose predictive is not moment matched here).
+    pub calibration: f64,
     /// Frames scored.
     pub frames: usize,
 }
@@ -228,6 +282,9 @@ pub struct SynthRecord {
     pub long_hip_std_per_window: Vec<f64>,
     /// Regime switches in the long sample.
     pub long_switches: usize,
+    /// The long sample against the training walks: per-window standard
+    /// deviation ratios and dominant frequencies per channel.
+    pub check: crate::diagnose::SampleCheck,
 }
 
 /// Everything `results.json` holds.
@@ -247,9 +304,9 @@ pub struct Results {
     pub folds: Vec<Fold>,
     /// Learned models.
     pub learning: Vec<LearnRecord>,
-    /// Model differences across engines.
+    /// Model differences across engines (default variant).
     pub engine_differences: Vec<EngineDiff>,
-    /// Classification table.
+    /// Classification table (every variant).
     pub classification: Vec<ClassRecord>,
     /// Example splices.
     pub examples: Vec<ExampleSplice>,
@@ -265,11 +322,42 @@ pub struct Results {
     pub seconds: f64,
 }
 
-/// The models of one fold, per class.
-struct ClassModels {
-    hmm: Vec<(usize, GaussianHmm)>,
-    /// `(order, states, engine) → model`
-    slds: Vec<(usize, usize, String, SldsModel)>,
+/// One learned SLDS of one class.
+struct SldsFit {
+    class: usize,
+    order: usize,
+    states: usize,
+    engine: String,
+    learn: LearnKey,
+    model: SldsModel,
+}
+
+/// The models of one fold.
+struct FoldModels {
+    /// Per class: `(states, HMM)`.
+    hmm: Vec<Vec<(usize, GaussianHmm)>>,
+    slds: Vec<SldsFit>,
+}
+
+impl FoldModels {
+    fn get(&self, c: usize, order: usize, s: usize, en: &str, learn: LearnKey) -> &SldsModel {
+        &self
+            .slds
+            .iter()
+            .find(|f| {
+                f.class == c
+                    && f.order == order
+                    && f.states == s
+                    && f.engine == en
+                    && f.learn == learn
+            })
+            .expect("fitted")
+            .model
+    }
+
+    fn hmm(&self, c: usize, s: usize) -> &GaussianHmm {
+        &self.hmm[c].iter().find(|(k, _)| *k == s).expect("fitted").1
+    }
 }
 
 fn engine(name: &str) -> Result<AnyEngine> {
@@ -280,11 +368,22 @@ fn kind_name(order: usize) -> String {
     format!("slds{order}")
 }
 
+/// The composite walk ⊕ jog model of a variant.
+fn compose_variant(parts: &[&SldsModel], eps: f64, v: &Variant) -> Result<slds_infer::Composite> {
+    if v.reset {
+        bail!(
+            "variant {}: switch-reset composites are not available",
+            v.name
+        );
+    }
+    compose(parts, eps).map_err(|e| anyhow::anyhow!("composing SLDS ({}): {e}", v.name))
+}
+
 /// Runs the experiments and writes the report.
 pub fn run(args: &PaperArgs) -> Result<Results> {
     let t0 = Instant::now();
     let plan = Plan::new(args.quick);
-    let corpus = load_corpus(args.data.as_deref(), args.seed)?;
+    let corpus = load_corpus(&args.data, args.seed)?;
     println!("paper: data: {}", corpus.source);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating report directory {}", args.out.display()))?;
@@ -293,10 +392,12 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
         .into_iter()
         .take(plan.folds)
         .collect();
+    let default = plan.default().clone();
     let mut learning = Vec::new();
     let mut diffs = Vec::new();
-    let mut class_acc: BTreeMap<Key, (Vec<f64>, f64, usize)> = BTreeMap::new();
-    let mut preds: BTreeMap<Key, (f64, f64, usize)> = BTreeMap::new();
+    let mut class_acc: BTreeMap<Key, (Vec<f64>, JoinCounts, f64, usize)> = BTreeMap::new();
+    let mut preds: BTreeMap<Key, OneStep> = BTreeMap::new();
+    let mut hmm_preds: BTreeMap<usize, (f64, f64, usize)> = BTreeMap::new();
     let mut examples = Vec::new();
     let mut infer_cost: BTreeMap<String, (f64, usize)> = BTreeMap::new();
     let mut synthesis = None;
@@ -307,33 +408,26 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
         let train: Vec<&MotionSequence> = fold.train.iter().map(|&i| &seqs[i]).collect();
         let st = Standardiser::fit(&train);
         let norm = |i: &usize| st.apply(seqs[*i].data.view());
-        let train_by_class: Vec<Vec<Array2<f64>>> = (0..2)
-            .map(|c| {
-                fold.train
-                    .iter()
-                    .filter(|&&i| class_of(&seqs[i]) == c)
-                    .map(norm)
-                    .collect()
-            })
-            .collect();
-        let test_by_class: Vec<Vec<Array2<f64>>> = (0..2)
-            .map(|c| {
-                fold.test
-                    .iter()
-                    .filter(|&&i| class_of(&seqs[i]) == c)
-                    .map(norm)
-                    .collect()
-            })
-            .collect();
+        let by_class = |idx: &[usize]| -> Vec<Vec<Array2<f64>>> {
+            (0..2)
+                .map(|c| {
+                    idx.iter()
+                        .filter(|&&i| class_of(&seqs[i]) == c)
+                        .map(norm)
+                        .collect()
+                })
+                .collect()
+        };
+        let train_by_class = by_class(&fold.train);
+        let test_by_class = by_class(&fold.test);
         // --- 1. learning ---
-        let mut models: Vec<ClassModels> = Vec::new();
-        for (c, train_c) in train_by_class.iter().enumerate() {
-            let views: Vec<ArrayView2<f64>> = train_c.iter().map(|a| a.view()).collect();
-            let cm = learn_class(&plan, fold.index, c, &views, args.seed, &mut learning)?;
-            models.push(cm);
-        }
-        for (c, cm) in models.iter().enumerate() {
-            engine_differences(&plan, fold.index, c, cm, &mut diffs);
+        let train_views: Vec<Vec<ArrayView2<f64>>> = train_by_class
+            .iter()
+            .map(|v| v.iter().map(|a| a.view()).collect())
+            .collect();
+        let models = learn_fold(&plan, fold.index, &train_views, args.seed, &mut learning)?;
+        for c in 0..2 {
+            engine_differences(&plan, fold.index, c, &models, default.learn, &mut diffs);
         }
         // --- 2. classification ---
         let pools: Vec<Vec<ArrayView2<f64>>> = test_by_class
@@ -347,18 +441,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
             .collect();
         for &s in &plan.states {
             // HMM baseline.
-            let walk = &models[0]
-                .hmm
-                .iter()
-                .find(|(k, _)| *k == s)
-                .expect("fitted")
-                .1;
-            let jog = &models[1]
-                .hmm
-                .iter()
-                .find(|(k, _)| *k == s)
-                .expect("fitted")
-                .1;
+            let (walk, jog) = (models.hmm(0, s), models.hmm(1, s));
             let composite = HmmComposite::new(walk, jog, plan.eps)?;
             let mut hmm_labels = Vec::new();
             for sp in &splices {
@@ -366,76 +449,97 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
                 let labels = composite.segment(sp.y.view())?;
                 let dt = t.elapsed().as_secs_f64();
                 let e = class_acc
-                    .entry(("hmm".into(), s, "viterbi".into()))
+                    .entry(("hmm".into(), s, "viterbi".into(), "hmm".into()))
                     .or_default();
                 e.0.push(frame_accuracy(&sp.truth, &labels));
-                e.1 += dt * 1e6;
-                e.2 += sp.truth.len();
+                e.1.add(&JoinCounts::of(
+                    &sp.truth,
+                    &labels,
+                    &sp.joins,
+                    plan.join_radius,
+                ));
+                e.2 += dt * 1e6;
+                e.3 += sp.truth.len();
                 hmm_labels.push(labels);
             }
             for &order in &plan.orders {
+                let kname = kind_name(order);
                 let mut ex_labels: Vec<(String, Vec<usize>)> =
                     vec![("HMM".into(), hmm_labels[0].clone())];
                 let mut p_jog = Vec::new();
-                for en in &plan.engines {
-                    let get = |c: usize| {
-                        models[c]
-                            .slds
-                            .iter()
-                            .find(|(o, k, e, _)| *o == order && *k == s && e == en)
-                            .map(|x| &x.3)
-                            .expect("fitted")
-                    };
-                    let comp = compose(&[get(0), get(1)], plan.eps)
-                        .map_err(|e| anyhow::anyhow!("composing SLDS: {e}"))?;
-                    let eng = engine(en)?;
-                    let results: Vec<(Vec<usize>, Vec<f64>, f64)> = splices
-                        .par_iter()
-                        .map(|sp| -> Result<_> {
-                            let t = Instant::now();
-                            let post = eng
-                                .infer(&comp.model, sp.y.view())
-                                .map_err(|e| anyhow::anyhow!("{en} on a splice: {e}"))?;
-                            let dt = t.elapsed().as_secs_f64();
-                            let labels = match (&post.map_path, eng.kind()) {
-                                (Some(p), EngineKind::Viterbi) => {
-                                    path_block_labels(p, &comp.offsets)
+                for v in &plan.variants {
+                    let is_default = v.name == default.name;
+                    for en in &plan.engines {
+                        let get = |c: usize| models.get(c, order, s, en, v.learn);
+                        let comp = compose_variant(&[get(0), get(1)], plan.eps, v)?;
+                        let eng = engine(en)?;
+                        let results: Vec<(Vec<usize>, Vec<f64>, f64)> = splices
+                            .par_iter()
+                            .map(|sp| -> Result<_> {
+                                let t = Instant::now();
+                                let post = eng
+                                    .infer(&comp.model, sp.y.view())
+                                    .map_err(|e| anyhow::anyhow!("{en} on a splice: {e}"))?;
+                                let dt = t.elapsed().as_secs_f64();
+                                let labels = match (&post.map_path, eng.kind()) {
+                                    (Some(p), EngineKind::Viterbi) => {
+                                        path_block_labels(p, &comp.offsets)
+                                    }
+                                    _ => block_labels(post.switch_marginals.view(), &comp.offsets),
+                                };
+                                let pj: Vec<f64> = post
+                                    .switch_marginals
+                                    .slice(ndarray::s![.., comp.offsets[1]..])
+                                    .sum_axis(Axis(1))
+                                    .to_vec();
+                                Ok((labels, pj, dt))
+                            })
+                            .collect::<Result<Vec<_>>>()?;
+                        for (k, (labels, pj, dt)) in results.into_iter().enumerate() {
+                            let sp = &splices[k];
+                            let e = class_acc
+                                .entry((kname.clone(), s, en.clone(), v.name.clone()))
+                                .or_default();
+                            e.0.push(frame_accuracy(&sp.truth, &labels));
+                            e.1.add(&JoinCounts::of(
+                                &sp.truth,
+                                &labels,
+                                &sp.joins,
+                                plan.join_radius,
+                            ));
+                            e.2 += dt * 1e6;
+                            e.3 += sp.truth.len();
+                            if is_default {
+                                let ce = infer_cost.entry(en.clone()).or_default();
+                                ce.0 += dt * 1e6;
+                                ce.1 += sp.truth.len();
+                                if k == 0 {
+                                    ex_labels.push((format!("SLDS {en}"), labels));
+                                    if en == "gpb2" {
+                                        p_jog = pj;
+                                    }
                                 }
-                                _ => block_labels(post.switch_marginals.view(), &comp.offsets),
-                            };
-                            let pj: Vec<f64> = post
-                                .switch_marginals
-                                .slice(ndarray::s![.., comp.offsets[1]..])
-                                .sum_axis(Axis(1))
-                                .to_vec();
-                            Ok((labels, pj, dt))
-                        })
-                        .collect::<Result<Vec<_>>>()?;
-                    let kname = kind_name(order);
-                    for (k, (labels, pj, dt)) in results.into_iter().enumerate() {
-                        let e = class_acc.entry((kname.clone(), s, en.clone())).or_default();
-                        e.0.push(frame_accuracy(&splices[k].truth, &labels));
-                        e.1 += dt * 1e6;
-                        e.2 += splices[k].truth.len();
-                        let ce = infer_cost.entry(en.clone()).or_default();
-                        ce.0 += dt * 1e6;
-                        ce.1 += splices[k].truth.len();
-                        if k == 0 {
-                            ex_labels.push((format!("SLDS {en}"), labels));
-                            if en == "gpb2" {
-                                p_jog = pj;
                             }
                         }
-                    }
-                    // --- 3. prediction (walk model on held-out walks, jog on jogs) ---
-                    for (c, test_c) in test_by_class.iter().enumerate() {
-                        let m = get(c);
-                        for y in test_c {
-                            let (ll, se, n) = slds_one_step(m, y.view())?;
-                            let e = preds.entry((kname.clone(), s, en.clone())).or_default();
-                            e.0 += ll;
-                            e.1 += se;
-                            e.2 += n;
+                        // --- 3. prediction (walk model on held-out walks, jog on jogs);
+                        // it does not depend on the composite, so once per learning configuration ---
+                        let first_with_learn = plan
+                            .variants
+                            .iter()
+                            .find(|w| w.learn == v.learn)
+                            .map(|w| w.name == v.name)
+                            .unwrap_or(false);
+                        if first_with_learn {
+                            for (c, test_c) in test_by_class.iter().enumerate() {
+                                let m = get(c);
+                                for y in test_c {
+                                    let o = one_step(m, y.view())?;
+                                    preds
+                                        .entry((kname.clone(), s, en.clone(), v.name.clone()))
+                                        .or_default()
+                                        .add(&o);
+                                }
+                            }
                         }
                     }
                 }
@@ -465,9 +569,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
                         .map_err(|e| anyhow::anyhow!("HMM predictive: {e}"))?;
                     let target = y.slice(ndarray::s![1.., ..]);
                     let se = (&p.mean - &target).mapv(|v| v * v).sum();
-                    let e = preds
-                        .entry(("hmm".into(), s, "baum-welch".into()))
-                        .or_default();
+                    let e = hmm_preds.entry(s).or_default();
                     e.0 += p.log_density.sum();
                     e.1 += se;
                     e.2 += target.nrows();
@@ -478,13 +580,11 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
         if fold.index == 0 {
             let s = *plan.states.last().unwrap();
             let order = *plan.orders.last().unwrap();
-            let m = models[0]
-                .slds
-                .iter()
-                .find(|(o, k, e, _)| *o == order && *k == s && e == "gpb2")
-                .map(|x| &x.3)
-                .expect("fitted");
-            let what = format!("walk SLDS, order {order}, S = {s}, learned with GPB2");
+            let m = models.get(0, order, s, "gpb2", default.learn);
+            let what = format!(
+                "walk SLDS, order {order}, S = {s}, learned with GPB2 ({})",
+                default.name
+            );
             synthesis = Some(synthesise(
                 m,
                 &st,
@@ -525,30 +625,53 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
 
     let classification: Vec<ClassRecord> = class_acc
         .into_iter()
-        .map(|((kind, states, engine), (acc, us, frames))| {
-            let (mean, std) = mean_std(&acc);
-            ClassRecord {
-                kind,
-                states,
-                engine,
-                mean,
-                std,
-                per_splice: acc,
-                us_per_frame: us / frames.max(1) as f64,
-            }
-        })
+        .map(
+            |((kind, states, engine, variant), (acc, joins, us, frames))| {
+                let (mean, std) = mean_std(&acc);
+                ClassRecord {
+                    kind,
+                    states,
+                    engine,
+                    variant,
+                    mean,
+                    std,
+                    per_splice: acc,
+                    joins,
+                    us_per_frame: us / frames.max(1) as f64,
+                }
+            },
+        )
         .collect();
-    let prediction: Vec<PredRecord> = preds
+    let mut prediction: Vec<PredRecord> = hmm_preds
         .into_iter()
-        .map(|((kind, states, learned_with), (ll, se, n))| PredRecord {
-            kind,
+        .map(|(states, (ll, se, n))| PredRecord {
+            kind: "hmm".into(),
             states,
-            learned_with,
+            learned_with: "baum-welch".into(),
+            variant: "hmm".into(),
             loglik_per_frame: ll / n.max(1) as f64,
             rmse: (se / (n.max(1) as f64 * 8.0)).sqrt(),
+            calibration: f64::NAN,
             frames: n,
         })
         .collect();
+    prediction.extend(
+        preds
+            .into_iter()
+            .map(|((kind, states, learned_with, variant), o)| {
+                let n = o.frames.max(1) as f64;
+                PredRecord {
+                    kind,
+                    states,
+                    learned_with,
+                    variant,
+                    loglik_per_frame: o.loglik / n,
+                    rmse: (o.sq_err / (n * 8.0)).sqrt(),
+                    calibration: o.mahalanobis / n,
+                    frames: o.frames,
+                }
+            }),
+    );
     let cost: Vec<CostRecord> = plan
         .engines
         .iter()
@@ -600,7 +723,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
 /// `cargo xtask track`: learns the walk SLDS (order 2, S = 2, GPB2 E-step) on
 /// the first fold's training walks and tracks up to four held-out walks;
 /// writes `track.json` and the figures to `out`.
-pub fn track_only(data: Option<&Path>, out: &Path, seed: u64) -> Result<()> {
+pub fn track_only(data: &DataSource, out: &Path, seed: u64) -> Result<()> {
     let corpus = load_corpus(data, seed)?;
     println!("track: data: {}", corpus.source);
     std::fs::create_dir_all(out)
@@ -623,13 +746,8 @@ pub fn track_only(data: Option<&Path>, out: &Path, seed: u64) -> Result<()> {
     icfg.seed = seed;
     icfg.cov_floor = COV_FLOOR;
     let (m0, _) = init_from_hmm(&views, &icfg).map_err(|e| anyhow::anyhow!("init: {e}"))?;
-    let cfg = EmConfig::paper(engine("gpb2")?)
-        .learn_bias(true)
-        .cov_floor(COV_FLOOR)
-        .dirichlet_alpha(DIRICHLET_ALPHA)
-        .max_iter(15)
-        .check()
-        .map_err(|e| anyhow::anyhow!("EM config: {e}"))?;
+    let plan = Plan::new(false);
+    let cfg = em_config(engine("gpb2")?, plan.default().learn, plan.em_iters)?;
     let fitted = fit(m0, &views, &cfg).map_err(|e| anyhow::anyhow!("EM: {e}"))?;
     let held: Vec<&MotionSequence> = fold
         .test
@@ -695,109 +813,184 @@ impl HmmComposite {
     }
 }
 
-/// Fits the HMMs and SLDSs of one class of one fold.
-fn learn_class(
+/// The initial SLDS of one class (paper §5: HMM segmentation, least squares per regime).
+fn initial_model(
     plan: &Plan,
     fold: usize,
     c: usize,
+    order: usize,
+    s: usize,
     seqs: &[ArrayView2<f64>],
     seed: u64,
+) -> Result<SldsModel> {
+    let mut icfg = InitConfig::new(s, order);
+    icfg.hmm_max_iter = plan.hmm_iters;
+    icfg.seed = seed.wrapping_add(17 * s as u64 + c as u64);
+    icfg.cov_floor = COV_FLOOR;
+    let (m0, _) = init_from_hmm(seqs, &icfg).map_err(|e| {
+        anyhow::anyhow!("fold {fold} {} SLDS{order} S={s} init: {e}", class_name(c))
+    })?;
+    Ok(m0)
+}
+
+fn learn_record(
+    fold: usize,
+    c: usize,
+    order: usize,
+    s: usize,
+    en: &str,
+    learn: LearnKey,
+    sequences: usize,
+    r: &FitResult,
+    seconds: f64,
+) -> LearnRecord {
+    let trace: Vec<f64> = r.trace.iter().map(|x| x.objective).collect();
+    LearnRecord {
+        fold,
+        class: class_name(c).into(),
+        kind: kind_name(order),
+        states: s,
+        engine: en.into(),
+        learn: Some(learn),
+        sequences,
+        iterations: r.iterations,
+        converged: r.converged,
+        objective: r.final_objective(),
+        objective_kind: format!("{:?}", r.trace.last().map(|x| x.objective_kind)),
+        trace_check: TraceCheck::of(&trace),
+        trace,
+        exact_e_step: s == 1,
+        seconds,
+    }
+}
+
+/// Fits the HMMs of both classes and the SLDSs of every learning
+/// configuration, order, S and engine of one fold.
+fn learn_fold(
+    plan: &Plan,
+    fold: usize,
+    seqs: &[Vec<ArrayView2<f64>>],
+    seed: u64,
     records: &mut Vec<LearnRecord>,
-) -> Result<ClassModels> {
-    if seqs.is_empty() {
-        bail!(
-            "fold {fold}: no training sequences of class {}",
-            class_name(c)
-        );
-    }
+) -> Result<FoldModels> {
     let mut hmm = Vec::new();
-    for &s in &plan.states {
-        let t = Instant::now();
-        let cfg: HmmFitConfig = HmmFitConfig::builder(s)
-            .covariance(CovarianceKind::Full)
-            .max_iter(plan.hmm_iters)
-            .seed(seed.wrapping_add(17 * s as u64 + c as u64))
-            .check()
-            .map_err(|e| anyhow::anyhow!("HMM config: {e}"))?;
-        let f = cfg
-            .fit(seqs)
-            .map_err(|e| anyhow::anyhow!("fold {fold} {} HMM S={s}: {e}", class_name(c)))?;
-        records.push(LearnRecord {
-            fold,
-            class: class_name(c).into(),
-            kind: "hmm".into(),
-            states: s,
-            engine: "baum-welch".into(),
-            sequences: seqs.len(),
-            iterations: f.log_likelihood_trace.len().saturating_sub(1),
-            converged: f.converged,
-            objective: *f.log_likelihood_trace.last().unwrap_or(&f64::NAN),
-            objective_kind: "log_likelihood".into(),
-            seconds: t.elapsed().as_secs_f64(),
-        });
-        hmm.push((s, f.model));
-    }
-    // SLDS fits, in parallel over (order, states, engine).
-    let mut jobs = Vec::new();
-    for &order in &plan.orders {
+    for (c, seqs_c) in seqs.iter().enumerate() {
+        if seqs_c.is_empty() {
+            bail!(
+                "fold {fold}: no training sequences of class {}",
+                class_name(c)
+            );
+        }
+        let mut per = Vec::new();
         for &s in &plan.states {
-            for en in &plan.engines {
-                jobs.push((order, s, en.clone()));
+            let t = Instant::now();
+            let cfg: HmmFitConfig = HmmFitConfig::builder(s)
+                .covariance(CovarianceKind::Full)
+                .max_iter(plan.hmm_iters)
+                .seed(seed.wrapping_add(17 * s as u64 + c as u64))
+                .check()
+                .map_err(|e| anyhow::anyhow!("HMM config: {e}"))?;
+            let f = cfg
+                .fit(seqs_c)
+                .map_err(|e| anyhow::anyhow!("fold {fold} {} HMM S={s}: {e}", class_name(c)))?;
+            let trace = f.log_likelihood_trace.clone();
+            records.push(LearnRecord {
+                fold,
+                class: class_name(c).into(),
+                kind: "hmm".into(),
+                states: s,
+                engine: "baum-welch".into(),
+                learn: None,
+                sequences: seqs_c.len(),
+                iterations: trace.len().saturating_sub(1),
+                converged: f.converged,
+                objective: *trace.last().unwrap_or(&f64::NAN),
+                objective_kind: "log_likelihood".into(),
+                trace_check: TraceCheck::of(&trace),
+                trace,
+                exact_e_step: true,
+                seconds: t.elapsed().as_secs_f64(),
+            });
+            per.push((s, f.model));
+        }
+        hmm.push(per);
+    }
+    // SLDS fits, in parallel over (learning configuration, order, states, engine);
+    // each job fits both classes (jointly when R is tied).
+    let mut jobs = Vec::new();
+    for key in plan.learn_keys() {
+        for &order in &plan.orders {
+            for &s in &plan.states {
+                for en in &plan.engines {
+                    jobs.push((key, order, s, en.clone()));
+                }
             }
         }
     }
-    let fitted: Vec<(LearnRecord, (usize, usize, String, SldsModel))> = jobs
+    let fitted: Vec<Vec<(LearnRecord, SldsFit)>> = jobs
         .par_iter()
-        .map(|(order, s, en)| -> Result<_> {
+        .map(|(key, order, s, en)| -> Result<_> {
+            let (key, order, s) = (*key, *order, *s);
             let t = Instant::now();
-            let mut icfg = InitConfig::new(*s, *order);
-            icfg.hmm_max_iter = plan.hmm_iters;
-            icfg.seed = seed.wrapping_add(17 * *s as u64 + c as u64);
-            icfg.cov_floor = COV_FLOOR;
-            let (m0, _) = init_from_hmm(seqs, &icfg).map_err(|e| {
-                anyhow::anyhow!("fold {fold} {} SLDS{order} S={s} init: {e}", class_name(c))
-            })?;
-            let cfg = EmConfig::paper(engine(en)?)
-                .learn_bias(true)
-                .cov_floor(COV_FLOOR)
-                .dirichlet_alpha(DIRICHLET_ALPHA)
-                .max_iter(plan.em_iters)
-                .tol(1e-5)
-                .progress(Progress::Never)
-                .check()
-                .map_err(|e| anyhow::anyhow!("EM config: {e}"))?;
-            let r = fit(m0, seqs, &cfg).map_err(|e| {
-                anyhow::anyhow!(
-                    "fold {fold} {} SLDS{order} S={s} EM ({en}): {e}",
-                    class_name(c)
-                )
-            })?;
-            let rec = LearnRecord {
-                fold,
-                class: class_name(c).into(),
-                kind: kind_name(*order),
-                states: *s,
-                engine: en.clone(),
-                sequences: seqs.len(),
-                iterations: r.iterations,
-                converged: r.converged,
-                objective: r.final_objective(),
-                objective_kind: format!("{:?}", r.trace.last().map(|x| x.objective_kind)),
-                seconds: t.elapsed().as_secs_f64(),
+            let cfg = em_config(engine(en)?, key, plan.em_iters)?;
+            let inits: Vec<SldsModel> = (0..seqs.len())
+                .map(|c| initial_model(plan, fold, c, order, s, &seqs[c], seed))
+                .collect::<Result<_>>()?;
+            let fits: Vec<FitResult> = if key.tied_r {
+                fit_tied_r(inits, seqs, &cfg).map_err(|e| {
+                    anyhow::anyhow!("fold {fold} SLDS{order} S={s} tied-R EM ({en}): {e}")
+                })?
+            } else {
+                inits
+                    .into_iter()
+                    .zip(seqs)
+                    .enumerate()
+                    .map(|(c, (m0, y))| {
+                        fit(m0, y, &cfg).map_err(|e| {
+                            anyhow::anyhow!(
+                                "fold {fold} {} SLDS{order} S={s} EM ({en}): {e}",
+                                class_name(c)
+                            )
+                        })
+                    })
+                    .collect::<Result<_>>()?
             };
-            Ok((rec, (*order, *s, en.clone(), r.model)))
+            let secs = t.elapsed().as_secs_f64() / fits.len() as f64;
+            Ok(fits
+                .into_iter()
+                .enumerate()
+                .map(|(c, r)| {
+                    let rec = learn_record(fold, c, order, s, en, key, seqs[c].len(), &r, secs);
+                    let fit = SldsFit {
+                        class: c,
+                        order,
+                        states: s,
+                        engine: en.clone(),
+                        learn: key,
+                        model: r.model,
+                    };
+                    (rec, fit)
+                })
+                .collect())
         })
         .collect::<Result<Vec<_>>>()?;
     let mut slds = Vec::new();
-    for (rec, m) in fitted {
+    for (rec, m) in fitted.into_iter().flatten() {
         println!(
-            "paper:   {} {} S={} {}: {} iterations, objective {:.1} ({:.1} s)",
-            rec.class, rec.kind, rec.states, rec.engine, rec.iterations, rec.objective, rec.seconds
+            "paper:   {} {} S={} {} {:?}: {} iterations, objective {:.1} ({:.1} s)",
+            rec.class,
+            rec.kind,
+            rec.states,
+            rec.engine,
+            m.learn,
+            rec.iterations,
+            rec.objective,
+            rec.seconds
         );
         records.push(rec);
         slds.push(m);
     }
-    Ok(ClassModels { hmm, slds })
+    Ok(FoldModels { hmm, slds })
 }
 
 fn permutations(n: usize) -> Vec<Vec<usize>> {
@@ -824,7 +1017,8 @@ fn engine_differences(
     plan: &Plan,
     fold: usize,
     c: usize,
-    cm: &ClassModels,
+    cm: &FoldModels,
+    learn: LearnKey,
     out: &mut Vec<EngineDiff>,
 ) {
     for &order in &plan.orders {
@@ -832,8 +1026,14 @@ fn engine_differences(
             let get = |en: &str| {
                 cm.slds
                     .iter()
-                    .find(|(o, k, e, _)| *o == order && *k == s && e == en)
-                    .map(|x| &x.3)
+                    .find(|f| {
+                        f.class == c
+                            && f.order == order
+                            && f.states == s
+                            && f.engine == en
+                            && f.learn == learn
+                    })
+                    .map(|f| &f.model)
             };
             for (i, a) in plan.engines.iter().enumerate() {
                 for b in &plan.engines[i + 1..] {
@@ -877,45 +1077,6 @@ fn engine_differences(
     }
 }
 
-/// One-step-ahead prediction with the GPB2 forward filter: returns the sum of
-/// `log p(y_t | y_{0..t-1})` for `t ≥ 1`, the sum of squared errors of the
-/// predictive mean, and the number of frames scored.
-fn slds_one_step(m: &SldsModel, y: ArrayView2<f64>) -> Result<(f64, f64, usize)> {
-    let mut f = slds_infer::online::OnlineGpb2::new(m).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let s = m.num_regimes();
-    let z = m.chain.transition();
-    let stacked: Vec<_> = (0..s).map(|i| m.stacked_dynamics(i)).collect();
-    let emis: Vec<_> = (0..s).map(|i| m.stacked_emission(i)).collect();
-    let mut ll = 0.0;
-    let mut se = 0.0;
-    let mut n = 0;
-    for t in 0..y.nrows() {
-        if t > 0 {
-            let b = f.belief();
-            let mut pred = ndarray::Array1::<f64>::zeros(y.ncols());
-            for j in 0..s {
-                for i in 0..s {
-                    let w = b.probs[j] * z[[j, i]];
-                    if w == 0.0 {
-                        continue;
-                    }
-                    let (a, bb, _) = &stacked[i];
-                    let zp = a.dot(&b.means.row(j)) + bb;
-                    let (c, d, _) = &emis[i];
-                    pred = pred + (c.dot(&zp) + d) * w;
-                }
-            }
-            se += (&pred - &y.row(t)).mapv(|v| v * v).sum();
-        }
-        let inc = f.push(y.row(t)).map_err(|e| anyhow::anyhow!("{e}"))?;
-        if t > 0 {
-            ll += inc;
-            n += 1;
-        }
-    }
-    Ok((ll, se, n))
-}
-
 fn synthesise(
     m: &SldsModel,
     st: &Standardiser,
@@ -952,7 +1113,7 @@ fn synthesise(
         .map_err(|e| anyhow::anyhow!("rendering synthesis: {e}"))?;
         figures.push(name);
     }
-    let long_t = 400;
+    let long_t = 1000;
     let long = m.sample(long_t, &mut rng);
     let lp = st.invert(long.y.view());
     let hip_l: Vec<f64> = lp.column(3).to_vec();
@@ -974,6 +1135,13 @@ fn synthesise(
         figures.push(name);
     }
     let switches = long.s.windows(2).filter(|w| w[0] != w[1]).count();
+    let walks: Vec<Array2<f64>> = train
+        .iter()
+        .filter(|q| q.label == slds_figure::MotionLabel::Walk)
+        .map(|q| st.apply(q.data.view()))
+        .collect();
+    let views: Vec<ArrayView2<f64>> = walks.iter().map(|a| a.view()).collect();
+    let check = crate::diagnose::SampleCheck::new(long.y.view(), &views, 50, fig.fps);
     Ok(SynthRecord {
         model: what.into(),
         short_frames: 50,
@@ -981,6 +1149,7 @@ fn synthesise(
         figures,
         long_hip_std_per_window: windows,
         long_switches: switches,
+        check,
     })
 }
 
@@ -993,7 +1162,7 @@ mod tests {
     /// splices far worse than HMMs trained with the true labels.
     #[test]
     fn mislabelled_training_lowers_accuracy() {
-        let corpus = load_corpus(None, 3).unwrap();
+        let corpus = load_corpus(&DataSource::Synthetic, 3).unwrap();
         let seqs = &corpus.sequences;
         let fold = &subject_folds(seqs, 3, 3)[0];
         let train: Vec<&MotionSequence> = fold.train.iter().map(|&i| &seqs[i]).collect();
@@ -1037,5 +1206,77 @@ mod tests {
         let swapped = mean_acc(&tr[1], &tr[0]);
         assert!(right > 0.8, "accuracy with the true labels: {right}");
         assert!(swapped < 0.3, "accuracy with swapped labels: {swapped}");
+    }
+
+    /// The CMU directory (`SLDS_MOCAP_DIR`, else `<workspace>/../shared/mocap/cmu`);
+    /// `None` with a printed skip when absent, a failure under `CI=true`.
+    fn mocap_dir(test: &str) -> Option<PathBuf> {
+        let dir = match std::env::var_os("SLDS_MOCAP_DIR") {
+            Some(d) => PathBuf::from(d),
+            None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/mocap/cmu"),
+        };
+        if dir.join("labels.tsv").is_file() {
+            return Some(dir);
+        }
+        assert!(
+            std::env::var("CI").map(|v| v != "true").unwrap_or(true),
+            "{test}: CI=true but the mocap directory {} is absent",
+            dir.display()
+        );
+        eprintln!(
+            "{test}: skipped, mocap directory {} not found",
+            dir.display()
+        );
+        None
+    }
+
+    /// Issue 13: a 1000-frame sample from the walk model learned on the CMU
+    /// walks (order 2, S = 4, GPB2, the pipeline's default configuration)
+    /// stays bounded: in every 50-frame window each channel's standard
+    /// deviation is within 0.5–2× the training walks' mean per-window
+    /// deviation, and the legs' (hips, knees) dominant frequency is within
+    /// 20 % of the training walks' median.
+    #[test]
+    fn cmu_walk_sample_stays_bounded() {
+        let Some(dir) = mocap_dir("cmu_walk_sample_stays_bounded") else {
+            return;
+        };
+        let corpus = load_corpus(&DataSource::Dir(dir), 1).unwrap();
+        let seqs = &corpus.sequences;
+        let fold = &subject_folds(seqs, 3, 1)[0];
+        let train: Vec<&MotionSequence> = fold.train.iter().map(|&i| &seqs[i]).collect();
+        let st = Standardiser::fit(&train);
+        let walks: Vec<Array2<f64>> = train
+            .iter()
+            .filter(|q| class_of(q) == 0)
+            .map(|q| st.apply(q.data.view()))
+            .collect();
+        let views: Vec<ArrayView2<f64>> = walks.iter().map(|a| a.view()).collect();
+        let plan = Plan::new(false);
+        let m0 = initial_model(&plan, 0, 0, 2, 4, &views, 1).unwrap();
+        let cfg = em_config(engine("gpb2").unwrap(), plan.default().learn, plan.em_iters).unwrap();
+        let model = fit(m0, &views, &cfg).unwrap().model;
+        let mut rng = ChaCha8Rng::seed_from_u64(4242);
+        let sample = model.sample(1000, &mut rng);
+        let check = crate::diagnose::SampleCheck::new(sample.y.view(), &views, 50, train[0].fps);
+        let (lo, hi) = check.ratio_range;
+        assert!(
+            lo >= 0.5 && hi <= 2.0,
+            "per-window sd ratios {lo:.3}..{hi:.3}; by window: {:?}",
+            check.ratio
+        );
+        for k in [
+            slds_figure::figure::HIP_L,
+            slds_figure::figure::HIP_R,
+            slds_figure::figure::KNEE_L,
+            slds_figure::figure::KNEE_R,
+        ] {
+            assert!(
+                check.freq_within(k, 0.2),
+                "channel {k}: sample {:?} Hz, training {:?} Hz",
+                check.sample_freq_hz[k],
+                check.train_freq_hz[k]
+            );
+        }
     }
 }

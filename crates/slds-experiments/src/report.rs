@@ -11,10 +11,26 @@ fn atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
 }
 
+/// The classification record of the HMM or of an SLDS in the default variant.
 fn find<'a>(r: &'a Results, kind: &str, s: usize, engine: &str) -> Option<&'a ClassRecord> {
+    let variant = if kind == "hmm" {
+        "hmm"
+    } else {
+        r.plan.default_variant.as_str()
+    };
+    find_variant(r, kind, s, engine, variant)
+}
+
+fn find_variant<'a>(
+    r: &'a Results,
+    kind: &str,
+    s: usize,
+    engine: &str,
+    variant: &str,
+) -> Option<&'a ClassRecord> {
     r.classification
         .iter()
-        .find(|c| c.kind == kind && c.states == s && c.engine == engine)
+        .find(|c| c.kind == kind && c.states == s && c.engine == engine && c.variant == variant)
 }
 
 /// Writes the figures of the example splices, `results.json` and `report.md`.
@@ -144,6 +160,8 @@ fn markdown(r: &Results) -> String {
     for line in findings(r) {
         let _ = writeln!(s, "- {line}");
     }
+    ablation(&mut s, r);
+    em_traces(&mut s, r);
     // Learning.
     let _ = writeln!(s, "\n## Learning: do the engines learn different models?\n");
     let _ = writeln!(s, "Largest relative Frobenius difference of the learned `A_i` and `Q_i` (after the best regime matching) and largest difference of `Z`, between models learned with two E-step engines from the same HMM initialisation:\n");
@@ -170,16 +188,28 @@ fn markdown(r: &Results) -> String {
     // Prediction.
     let _ = writeln!(s, "\n## One-step-ahead prediction on held-out sequences\n");
     let _ = writeln!(s, "Walk models on held-out walks, jog models on held-out jogs; standardised units. SLDS predictions use the GPB2 forward filter (`log p(y_t | y_0..t-1)` is its approximation); the HMM's are exact.\n");
+    let _ = writeln!(s, "Calibration is the mean of `eᵀ S⁻¹ e / M` over frames, with `e` the innovation and `S` the moment-matched predictive covariance: 1 for a calibrated model, above 1 when the model is over-confident.\n");
     let _ = writeln!(
         s,
-        "| model | S | learned with | log-lik per frame | RMSE | frames |"
+        "| model | S | learned with | variant | log-lik per frame | RMSE | calibration | frames |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for q in &r.prediction {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {:.3} | {:.3} | {} |",
-            q.kind, q.states, q.learned_with, q.loglik_per_frame, q.rmse, q.frames
+            "| {} | {} | {} | {} | {:.3} | {:.3} | {} | {} |",
+            q.kind,
+            q.states,
+            q.learned_with,
+            q.variant,
+            q.loglik_per_frame,
+            q.rmse,
+            if q.calibration.is_finite() {
+                format!("{:.2}", q.calibration)
+            } else {
+                "—".into()
+            },
+            q.frames
         );
     }
     // Synthesis.
@@ -192,12 +222,25 @@ fn markdown(r: &Results) -> String {
         );
         let _ = writeln!(
             s,
-            "A longer sample of {} frames ({} regime switches): ![long sample](synthesis_long.svg)\n\nStandard deviation of the left hip angle per 50-frame window (rad): {}. The paper reports that synthesized walks become less realistic with time for lack of global constraints; compare the windows above with a real walk's.",
+            "A longer sample of {} frames ({} regime switches): ![long sample](synthesis_long.svg)\n\nStandard deviation of the left hip angle per 50-frame window (rad): {}. The paper reports that synthesized walks become less realistic with time for lack of global constraints; compare the windows above with a real walk's.\n\nAgainst the training walks (standardised units, windows of {} frames): the per-window standard deviation of every channel is between {:.2} and {:.2} times the training walks' (target 0.5–2); dominant frequency per channel (Hz), sample vs training median: {}.",
             sy.long_frames,
             sy.long_switches,
             sy.long_hip_std_per_window
                 .iter()
                 .map(|v| format!("{v:.3}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            sy.check.window,
+            sy.check.ratio_range.0,
+            sy.check.ratio_range.1,
+            slds_figure::CHANNELS
+                .iter()
+                .enumerate()
+                .map(|(k, name)| format!(
+                    "{name} {} vs {}",
+                    sy.check.sample_freq_hz[k].map_or("—".into(), |f| format!("{f:.2}")),
+                    sy.check.train_freq_hz[k].map_or("—".into(), |f| format!("{f:.2}"))
+                ))
                 .collect::<Vec<_>>()
                 .join(", ")
         );
@@ -254,6 +297,113 @@ fn markdown(r: &Results) -> String {
     s
 }
 
+/// The ablation table (issue 13): every variant at every (order, S) and
+/// engine, with the accuracy near the joins and in the interior beside it.
+fn ablation(s: &mut String, r: &Results) {
+    let p = &r.plan;
+    let _ = writeln!(s, "\n## Ablation: what each learning change buys\n");
+    let _ = writeln!(s, "Mean frame accuracy over all splices; in brackets the accuracy on the frames within ±{} of a join / on the interior frames, and the share of all errors that are walk frames labelled jog. The HMM row is the same in every variant. The main tables above use the variant **{}**.\n", p.join_radius, p.default_variant);
+    let _ = writeln!(
+        s,
+        "Variants: {}.\n",
+        p.variants
+            .iter()
+            .map(|v| format!(
+                "**{}** = stable dynamics {}, priors {}, tied R {}, switch-reset composite {}",
+                v.name,
+                yes(v.learn.stable),
+                yes(v.learn.prior),
+                yes(v.learn.tied_r),
+                yes(v.reset)
+            ))
+            .collect::<Vec<_>>()
+            .join("; ")
+    );
+    let cell = |c: &ClassRecord| {
+        format!(
+            "{:.3} ({:.2} / {:.2}, w→j {:.0} %)",
+            c.mean,
+            c.joins.near_accuracy(),
+            c.joins.interior_accuracy(),
+            100.0 * c.joins.walk_as_jog_share()
+        )
+    };
+    let mut cols = Vec::new();
+    for o in &p.orders {
+        for st in &p.states {
+            cols.push((*o, *st));
+        }
+    }
+    for e in &p.engines {
+        let _ = writeln!(s, "\n**E-step and segmentation engine: {e}**\n");
+        let _ = write!(s, "| variant | ");
+        for (o, st) in &cols {
+            let _ = write!(s, "order {o}, S = {st} | ");
+        }
+        let _ = writeln!(s, "\n|---|{}", "---|".repeat(cols.len()));
+        let _ = write!(s, "| HMM | ");
+        for (_, st) in &cols {
+            match find(r, "hmm", *st, "viterbi") {
+                Some(c) => {
+                    let _ = write!(s, "{} | ", cell(c));
+                }
+                None => {
+                    let _ = write!(s, "— | ");
+                }
+            }
+        }
+        let _ = writeln!(s);
+        for v in &p.variants {
+            let _ = write!(s, "| {} | ", v.name);
+            for (o, st) in &cols {
+                match find_variant(r, &format!("slds{o}"), *st, e, &v.name) {
+                    Some(c) => {
+                        let _ = write!(s, "{} | ", cell(c));
+                    }
+                    None => {
+                        let _ = write!(s, "— | ");
+                    }
+                }
+            }
+            let _ = writeln!(s);
+        }
+    }
+}
+
+fn yes(b: bool) -> &'static str {
+    if b {
+        "on"
+    } else {
+        "off"
+    }
+}
+
+/// Where EM's objective fell, split by whether the E-step is exact.
+fn em_traces(s: &mut String, r: &Results) {
+    let _ = writeln!(s, "\n## EM traces\n");
+    let mut exact = (0usize, 0usize, 0.0f64, 0.0f64);
+    let mut approx = (0usize, 0usize, 0.0f64, 0.0f64);
+    let mut conv = (0usize, 0usize);
+    for l in &r.learning {
+        let e = if l.exact_e_step {
+            &mut exact
+        } else {
+            &mut approx
+        };
+        e.0 += 1;
+        if l.trace_check.falls > 0 {
+            e.1 += 1;
+        }
+        e.2 = e.2.max(l.trace_check.max_fall);
+        e.3 = e.3.max(l.trace_check.max_rel_fall);
+        if l.kind != "hmm" {
+            conv.0 += 1;
+            conv.1 += usize::from(l.converged);
+        }
+    }
+    let _ = writeln!(s, "Every fit's objective after each iteration is in `results.json` (`learning[].trace`). Where the E-step is exact (the HMM's Baum–Welch, and every SLDS engine at S = 1) EM must never lower it: {} of {} such fits fell at some iteration, by at most {:.3e} ({:.1e} relative). With the approximate E-steps (S > 1) the engine's own objective is not guaranteed to rise: {} of {} fits fell at some iteration, by at most {:.3e} ({:.1e} relative). {} of {} SLDS fits met the tolerance before the cap of {} iterations.\n", exact.1, exact.0, exact.2, exact.3, approx.1, approx.0, approx.2, approx.3, conv.1, conv.0, r.plan.em_iters);
+}
+
 /// Plain statements of what the runs show, against each hypothesis of the paper.
 pub fn findings(r: &Results) -> Vec<String> {
     let p = &r.plan;
@@ -278,8 +428,31 @@ pub fn findings(r: &Results) -> Vec<String> {
     out.push(format!(
         "Paper: SLDS segments better than the HMM. Here: {better} of {total} SLDS (order, S, engine) settings have a higher mean accuracy than the HMM with the same S."
     ));
-    if total > 0 && 2 * better < total {
-        out.push("A possible reason, not tested here: walks and jogs differ strongly in per-frame levels (speed, knee range), which the HMM's per-frame Gaussians use directly, while the SLDS scores each frame by its one-step dynamics given the previous frame, where the level enters only through the regime's fixed point; the paper's data were fronto-parallel video tracks of 6 people, ours are resampled CMU captures standardised per channel.".to_string());
+    // 1b. Where the errors are (join-stratified).
+    let mut hmm_j = crate::diagnose::JoinCounts::default();
+    let mut slds_j = crate::diagnose::JoinCounts::default();
+    for c in &r.classification {
+        if c.kind == "hmm" {
+            hmm_j.add(&c.joins);
+        } else if c.variant == p.default_variant {
+            slds_j.add(&c.joins);
+        }
+    }
+    if hmm_j.near_frames + hmm_j.interior_frames > 0 && slds_j.near_frames > 0 {
+        let near_share =
+            hmm_j.near_frames as f64 / (hmm_j.near_frames + hmm_j.interior_frames) as f64;
+        out.push(format!(
+            "Where the errors are (all S, orders and engines pooled; frames within ±{} of a join are {:.0} % of all frames): SLDS accuracy {:.3} near joins, {:.3} in the interior, {:.0} % of its errors near a join, {:.0} % of its errors walk frames labelled jog; HMM {:.3} near joins, {:.3} in the interior, {:.0} % of its errors near a join.",
+            p.join_radius,
+            100.0 * near_share,
+            slds_j.near_accuracy(),
+            slds_j.interior_accuracy(),
+            100.0 * slds_j.errors_near_share(),
+            100.0 * slds_j.walk_as_jog_share(),
+            hmm_j.near_accuracy(),
+            hmm_j.interior_accuracy(),
+            100.0 * hmm_j.errors_near_share(),
+        ));
     }
     // 2. Accuracy vs S.
     let mut parts = Vec::new();
@@ -370,7 +543,7 @@ pub fn findings(r: &Results) -> Vec<String> {
         let best = r
             .prediction
             .iter()
-            .filter(|q| q.kind != "hmm" && q.states == st)
+            .filter(|q| q.kind != "hmm" && q.states == st && q.variant == p.default_variant)
             .max_by(|a, b| a.loglik_per_frame.total_cmp(&b.loglik_per_frame));
         if let (Some(h), Some(b)) = (h, best) {
             out.push(format!(

@@ -285,6 +285,9 @@ pub fn load_sequence(
 
 /// Loads every file listed in `<dir>/labels.tsv`.
 ///
+/// A directory whose listed files are all `.csv` is a converted data set
+/// (see [`crate::converted`]): it is read with [`crate::converted::load_converted`].
+///
 /// AMC files use `<subject>.asf` from their own directory (subject = file
 /// stem before `_`), else the stand-in skeleton [`LoadConfig::stand_in_asf`]
 /// (recorded in the sequence's notes). A listed frame count that disagrees
@@ -294,6 +297,9 @@ pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
     let text =
         std::fs::read_to_string(&labels_path).map_err(|e| FigureError::io(&labels_path, e))?;
     let rows = parse_labels(&text, &labels_path.display().to_string())?;
+    if !rows.is_empty() && rows.iter().all(|r| r.file.ends_with(".csv")) {
+        return crate::converted::load_converted(dir);
+    }
     let mut asfs: HashMap<PathBuf, Asf> = HashMap::new();
     let mut sequences = Vec::with_capacity(rows.len());
     for (i, row) in rows.iter().enumerate() {

@@ -9,6 +9,8 @@
 //!   planar forward kinematics and its Jacobian, [`MotionSequence`];
 //! - [`resample`]: zero-phase windowed-sinc low-pass and resampling;
 //! - [`dataset`]: the `labels.tsv` loader, [`Dataset`];
+//! - [`converted`]: converted data sets (one CSV per trial, link lengths in
+//!   `labels.tsv`), written and read without the raw files;
 //! - [`synthetic`]: a seeded walk/jog corpus of simulated people;
 //! - [`render`]: stick figures, Fig. 2(f)-style superimposed frames, line
 //!   plots and label strips, to SVG or PNG;
@@ -30,6 +32,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod converted;
 pub mod dataset;
 pub mod error;
 pub mod figure;
