@@ -144,6 +144,24 @@ pub enum InferError {
         /// Value of the offending model.
         found: usize,
     },
+    /// Emissions cannot be tied across composed models: `C` or `d` differ.
+    #[error("cannot tie the emission: model {index} regime {regime} has a different `{what}` than model 0 regime 0")]
+    EmissionMismatch {
+        /// Index of the offending model.
+        index: usize,
+        /// Regime within that model.
+        regime: usize,
+        /// `c` or `d`.
+        what: &'static str,
+    },
+    /// The engine does not support this model (e.g. a reset structure it cannot represent).
+    #[error("engine `{engine}` does not support this model: {reason}")]
+    Unsupported {
+        /// Engine name.
+        engine: &'static str,
+        /// Why.
+        reason: String,
+    },
     /// An unknown engine name was parsed.
     #[error("unknown engine `{0}` (expected exact, viterbi, gpb1, gpb2 or variational)")]
     UnknownEngine(String),

@@ -1,4 +1,10 @@
 //! Exact inference by enumerating all `S^T` switching paths (slds-math §3).
+//!
+//! With a switch-reset structure (docs/math.md §8) each path's Kalman filter
+//! predicts `N(mu0_i, V0_i)` at the path's reset steps and its RTS smoother
+//! stops there (gain 0, see `lds.rs`); this is exact, and the reference the
+//! other engines are tested against. The regime dynamics statistics leave the
+//! reset steps out.
 
 use ndarray::{Array2, Array3, ArrayView2};
 
@@ -104,7 +110,7 @@ impl Engine for ExactConfig {
                         }
                     }
                 }
-                lds.add_stats(&mut stats, n, &path, w);
+                lds.add_stats(&prep, &mut stats, n, &path, w);
             }
             k += 1;
             if !next_path(&mut path, s) {

@@ -1,5 +1,15 @@
 //! GPB1 / IMM filter: one Gaussian per regime, mixed before predicting;
 //! `S` updates per step. Filtering only.
+//!
+//! Switch resets (docs/math.md §8): for regime `i` the predecessors split into
+//! same-block ones, mixed (weights `∝ M_{t-1}[j] Z[j][i]`) and then predicted
+//! with `i`'s dynamics as usual, and reset ones, whose prediction is
+//! `N(mu0_i, V0_i)` whatever `j`. Each of the two predicted Gaussians is
+//! updated with `y_t`; with `a = log Σ_{j same} M_{t-1}[j] Z[j][i] + log L_same`
+//! and `b = log Σ_{j reset} M_{t-1}[j] Z[j][i] + log L_reset`, regime `i` gets
+//! weight `∝ e^a + e^b` and the moment-matched collapse of the two updated
+//! Gaussians with weights `∝ (e^a, e^b)`. `2S` updates per step; a model
+//! without reset pairs takes the plain path.
 
 use ndarray::{Array2, Array3, ArrayView1, ArrayView2};
 
@@ -27,6 +37,9 @@ pub(crate) struct Gpb1Core {
     lw: Vec<f64>,
     col: Vec<f64>,
     colw: Vec<f64>,
+    colr: Vec<f64>,
+    m2: Vec<f64>,
+    p2: Vec<f64>,
     ybuf: Vec<f64>,
     ws: Ws,
 }
@@ -49,6 +62,9 @@ impl Gpb1Core {
             lw: vec![0.0; s],
             col: vec![0.0; s],
             colw: vec![0.0; s],
+            colr: vec![0.0; s],
+            m2: vec![0.0; 2 * p],
+            p2: vec![0.0; 2 * p * p],
             ybuf: vec![0.0; m],
             ws: Ws::new(p, m),
             prep,
@@ -62,6 +78,10 @@ impl Gpb1Core {
             self.ybuf[k] = *v;
         }
         for i in 0..s {
+            if self.t > 0 && (0..s).any(|j| self.prep.is_reset(j, i)) {
+                self.lw[i] = self.reset_regime(i)?;
+                continue;
+            }
             let prior;
             if self.t == 0 {
                 self.mp.copy_from_slice(&self.prep.m0[i]);
@@ -126,6 +146,90 @@ impl Gpb1Core {
         self.loglik += inc;
         self.t += 1;
         Ok(inc)
+    }
+
+    /// Regime `i` at `t ≥ 1` with reset predecessors (module docs): writes the
+    /// collapsed posterior into `m_new[i], p_new[i]`, returns `log` of its
+    /// unnormalised weight.
+    fn reset_regime(&mut self, i: usize) -> Result<f64, InferError> {
+        let (s, p) = (self.prep.s, self.prep.p);
+        let pp = p * p;
+        let ninf = f64::NEG_INFINITY;
+        for j in 0..s {
+            let v = self.logm[j] + self.prep.log_z[j * s + i];
+            let reset = self.prep.is_reset(j, i);
+            self.col[j] = if reset { ninf } else { v };
+            self.colr[j] = if reset { v } else { ninf };
+        }
+        let err = |t: usize| {
+            move |pivot| InferError::InnovationNotPositiveDefinite {
+                t,
+                regime: i,
+                pivot,
+            }
+        };
+        // same-block component
+        let prior_n = kern::logsumexp(&self.col);
+        let a = if prior_n > ninf {
+            kern::softmax(&self.col, &mut self.colw);
+            kern::collapse(
+                &self.colw,
+                &self.m,
+                &self.pc,
+                p,
+                &mut self.mix_m,
+                &mut self.mix_p,
+            );
+            self.prep.predict(
+                i,
+                &mut self.ws,
+                &self.mix_m,
+                &self.mix_p,
+                &mut self.mp,
+                &mut self.ppred,
+            );
+            let (m2a, _) = self.m2.split_at_mut(p);
+            let (p2a, _) = self.p2.split_at_mut(pp);
+            prior_n
+                + self
+                    .prep
+                    .update(i, &mut self.ws, &self.mp, &self.ppred, &self.ybuf, m2a, p2a)
+                    .map_err(err(self.t))?
+        } else {
+            ninf
+        };
+        // reset component
+        let prior_r = kern::logsumexp(&self.colr);
+        let (_, m2b) = self.m2.split_at_mut(p);
+        let (_, p2b) = self.p2.split_at_mut(pp);
+        let b = prior_r
+            + self
+                .prep
+                .update(
+                    i,
+                    &mut self.ws,
+                    &self.prep.m0[i],
+                    &self.prep.v0[i],
+                    &self.ybuf,
+                    m2b,
+                    p2b,
+                )
+                .map_err(err(self.t))?;
+        let tot = kern::logsumexp(&[a, b]);
+        let w = if tot > ninf {
+            [(a - tot).exp(), (b - tot).exp()]
+        } else {
+            [0.0, 1.0]
+        };
+        kern::collapse(
+            &w,
+            &self.m2,
+            &self.p2,
+            p,
+            &mut self.m_new[i * p..(i + 1) * p],
+            &mut self.p_new[i * pp..(i + 1) * pp],
+        );
+        Ok(tot)
     }
 }
 

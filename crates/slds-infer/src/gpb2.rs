@@ -7,6 +7,26 @@
 //! (`E[x_t]`, `Cov(x_t)`, marginals: `10^6·(8 + 64 + 4)·8 B ≈ 0.61 GB`):
 //! about 2.0 GB in total. The smoothed per-regime Gaussians are kept for two
 //! steps only and the EM statistics are accumulated on the fly.
+//!
+//! # Switch resets (docs/math.md §8)
+//!
+//! Filter: the pair `(j → i)` of a reset is predicted by `N(mu0_i, V0_i)`
+//! instead of `A_i m_{t-1|j} + b_i, A_i P_{t-1|j} A_iᵀ + Q_i`; this prediction,
+//! and hence its update and likelihood `L[j,i]`, is the same for every reset
+//! `j` of a given `i`, so it is computed once per `i` and copied. Weights and
+//! the collapse over `j` are unchanged.
+//!
+//! Smoother: for a reset pair `(j at t → k at t+1)` the model draws
+//! `z_{t+1} ~ N(mu0_k, V0_k)` independently of `z_t`, and `y_{t+1:T-1}` depends
+//! on `z_t` only through `z_{t+1}` (and the later states, all downstream of
+//! the fresh draw). Hence, for any continuation of the switches,
+//! `p(z_t | s_t=j, s_{t+1}=k, Y) = p(z_t | s_t=j, s_{t+1}=k, y_{0:t}) = p(z_t | s_t=j, y_{0:t})`
+//! (the last step because `s_{t+1}` depends on the past only through `s_t`):
+//! `mˢ_{t|jk} = m_{t|j}`, `Pˢ_{t|jk} = P_{t|j}` and `V_{t+1,t|jk} = 0` — the
+//! RTS step with gain `G = 0`. The weights `U[j,k]` keep Kim's approximation,
+//! the collapse over `k` is unchanged, and the pair's step is left out of
+//! regime `k`'s dynamics statistics (its `z_{t+1}` does not depend on `z_t`);
+//! `P(s_t=j, s_{t+1}=k | Y)` still counts in the expected transitions.
 
 use ndarray::{Array2, Array3, ArrayView1, ArrayView2};
 
@@ -117,6 +137,8 @@ impl Gpb2Core {
             }
         } else {
             for i in 0..s {
+                // first reset pair into i whose update is computed: (h, log L)
+                let mut reset_h: Option<(usize, f64)> = None;
                 for j in 0..s {
                     let h = i * s + j;
                     let lz = self.prep.log_z[j * s + i];
@@ -124,14 +146,26 @@ impl Gpb2Core {
                         self.lw[h] = f64::NEG_INFINITY;
                         continue;
                     }
-                    self.prep.predict(
-                        i,
-                        &mut self.ws,
-                        &self.m[j * p..(j + 1) * p],
-                        &self.pc[j * pp..(j + 1) * pp],
-                        &mut self.mp,
-                        &mut self.ppred,
-                    );
+                    let reset = self.prep.is_reset(j, i);
+                    if reset {
+                        if let Some((h0, l0)) = reset_h {
+                            self.hm.copy_within(h0 * p..(h0 + 1) * p, h * p);
+                            self.hp.copy_within(h0 * pp..(h0 + 1) * pp, h * pp);
+                            self.lw[h] = self.logm[j] + lz + l0;
+                            continue;
+                        }
+                        self.mp.copy_from_slice(&self.prep.m0[i]);
+                        self.ppred.copy_from_slice(&self.prep.v0[i]);
+                    } else {
+                        self.prep.predict(
+                            i,
+                            &mut self.ws,
+                            &self.m[j * p..(j + 1) * p],
+                            &self.pc[j * pp..(j + 1) * pp],
+                            &mut self.mp,
+                            &mut self.ppred,
+                        );
+                    }
                     let l = self
                         .prep
                         .update(
@@ -148,6 +182,9 @@ impl Gpb2Core {
                             regime: i,
                             pivot,
                         })?;
+                    if reset {
+                        reset_h = Some((h, l));
+                    }
                     self.lw[h] = self.logm[j] + lz + l;
                 }
             }
@@ -323,6 +360,15 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
                     // zero-weight pair: keep the buffers finite, they get weight 0
                     hm[h * p..(h + 1) * p].copy_from_slice(&fm[j * p..(j + 1) * p]);
                     hp[h * pp..(h + 1) * pp].copy_from_slice(&fp_j[j * pp..(j + 1) * pp]);
+                    continue;
+                }
+                if prep.is_reset(j, k) {
+                    // G = 0 (module docs): smoothed = filtered, no cross-covariance,
+                    // no dynamics statistics
+                    hm[h * p..(h + 1) * p].copy_from_slice(&fm[j * p..(j + 1) * p]);
+                    hp[h * pp..(h + 1) * pp].copy_from_slice(&fp_j[j * pp..(j + 1) * pp]);
+                    hv[h * pp..(h + 1) * pp].fill(0.0);
+                    xi[[j, k]] += mst[h];
                     continue;
                 }
                 prep.predict(

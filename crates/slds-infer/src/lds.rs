@@ -1,5 +1,13 @@
 //! Kalman filter + RTS smoother along a fixed switching path (used by the exact
 //! and Viterbi engines). Buffers are allocated once and reused across paths.
+//!
+//! Switch resets (docs/math.md §8): at a reset step `t` of the path
+//! (`s_{t-1} → s_t` a reset pair) the predict is replaced by the entered
+//! regime's initial distribution, `z_t⁻ ~ N(mu0_i, V0_i)`. Along the path,
+//! `z_{0:t-1}` and `z_{t:T-1}` are then independent, so the RTS step back over
+//! a reset has gain `G = 0`: `mˢ_{t-1} = m_{t-1}`, `Pˢ_{t-1} = P_{t-1}` (filtered),
+//! `Cov(z_t, z_{t-1} | Y) = 0`; and the step is left out of the regime's
+//! dynamics statistics (it carries no information on `A_i, b_i, Q_i`).
 
 use ndarray::ArrayView2;
 
@@ -57,9 +65,9 @@ impl PathLds {
         let mut ybuf = vec![0.0; prep.m];
         for tt in 0..self.t {
             let i = path[tt];
-            if tt == 0 {
-                self.pm[..p].copy_from_slice(&prep.m0[i]);
-                self.pp[..pp].copy_from_slice(&prep.v0[i]);
+            if tt == 0 || prep.is_reset(path[tt - 1], i) {
+                self.pm[tt * p..(tt + 1) * p].copy_from_slice(&prep.m0[i]);
+                self.pp[tt * pp..(tt + 1) * pp].copy_from_slice(&prep.v0[i]);
             } else {
                 let (fm_prev, pm_cur) = (
                     &self.fm[(tt - 1) * p..tt * p],
@@ -102,6 +110,14 @@ impl PathLds {
         self.sp[(t - 1) * pp..].copy_from_slice(&self.fp[(t - 1) * pp..]);
         for tt in (0..t.saturating_sub(1)).rev() {
             let k = path[tt + 1];
+            if prep.is_reset(path[tt], k) {
+                // G = 0: the future carries no information back over a reset
+                self.sm[tt * p..(tt + 1) * p].copy_from_slice(&self.fm[tt * p..(tt + 1) * p]);
+                self.sp[tt * pp..(tt + 1) * pp]
+                    .copy_from_slice(&self.fp[tt * pp..(tt + 1) * pp]);
+                self.cross[tt * pp..(tt + 1) * pp].fill(0.0);
+                continue;
+            }
             let (sm_cur, sm_next) = self.sm.split_at_mut((tt + 1) * p);
             let (sp_cur, sp_next) = self.sp.split_at_mut((tt + 1) * pp);
             kern::rts(
@@ -126,9 +142,11 @@ impl PathLds {
         Ok(())
     }
 
-    /// Add `weight ×` this path's smoothed statistics.
+    /// Add `weight ×` this path's smoothed statistics (reset steps left out of
+    /// the dynamics sums).
     pub(crate) fn add_stats(
         &mut self,
+        prep: &Prepared,
         stats: &mut SuffStats,
         n: usize,
         path: &[usize],
@@ -140,6 +158,9 @@ impl PathLds {
         second(&self.sm[..p], &self.sp[..pp], &mut self.zz);
         stats.add_init(path[0], weight, &self.sm[..p], &self.zz);
         for tt in 1..self.t {
+            if prep.is_reset(path[tt - 1], path[tt]) {
+                continue;
+            }
             let m = &self.sm[tt * p..(tt + 1) * p];
             let mp = &self.sm[(tt - 1) * p..tt * p];
             second(m, &self.sp[tt * pp..(tt + 1) * pp], &mut self.zz);

@@ -55,6 +55,6 @@ pub use config::{
 pub use engine::{AnyEngine, Engine, EngineKind, ObjectiveKind, SldsPosterior, SuffStats};
 pub use error::InferError;
 pub use model::{
-    block_labels, compose, path_block_labels, Composite, Dynamics, Emission, EmissionSpec,
-    InitialState, Sample, SldsModel,
+    block_labels, compose, compose_with, path_block_labels, ComposeOptions, Composite, Dynamics,
+    Emission, EmissionSpec, InitialState, ResetSpec, Sample, SldsModel,
 };

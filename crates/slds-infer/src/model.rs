@@ -63,6 +63,36 @@ impl EmissionSpec {
     }
 }
 
+/// Switch-reset structure (Bracegirdle & Barber, "Switch-reset models: exact and
+/// approximate inference", AISTATS 2011; docs/math.md §8): the block of every regime.
+///
+/// A step `s_{t-1} = j → s_t = i` with `blocks[j] ≠ blocks[i]` is a *reset
+/// pair*: the stacked state is drawn afresh from the entered regime's initial
+/// distribution, `z_t ~ N(mu0_i, V0_i)`, independently of `z_{t-1}`, instead of
+/// `z_t ~ N(Ã_i z_{t-1} + b̃_i, Q̃_i)`. Steps within a block follow the dynamics
+/// as usual. Block labels are arbitrary integers; only equality matters.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ResetSpec {
+    /// `blocks[i]`: the block of regime `i` (length `S`).
+    pub blocks: Vec<usize>,
+}
+
+impl ResetSpec {
+    /// Blocks from composite offsets (`offsets[b]..offsets[b+1]` is block `b`).
+    pub fn from_offsets(offsets: &[usize]) -> Self {
+        let mut blocks = Vec::new();
+        for (b, w) in offsets.windows(2).enumerate() {
+            blocks.extend(std::iter::repeat_n(b, w[1].saturating_sub(w[0])));
+        }
+        ResetSpec { blocks }
+    }
+
+    /// Whether the step `j → i` resets the continuous state.
+    pub fn is_reset(&self, j: usize, i: usize) -> bool {
+        self.blocks[j] != self.blocks[i]
+    }
+}
+
 /// A switching linear dynamic system of order `p`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SldsModel {
@@ -76,6 +106,10 @@ pub struct SldsModel {
     pub initial: Vec<InitialState>,
     /// Observation model.
     pub emission: EmissionSpec,
+    /// Optional switch-reset structure ([`ResetSpec`]); `None` = every step
+    /// follows the dynamics (the paper's model). Absent in older files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reset: Option<ResetSpec>,
 }
 
 /// A sampled sequence.
@@ -178,9 +212,22 @@ impl SldsModel {
             dynamics,
             initial,
             emission,
+            reset: None,
         };
         m.validate()?;
         Ok(m)
+    }
+
+    /// The model with the switch-reset structure `reset` (validated).
+    pub fn with_reset(mut self, reset: Option<ResetSpec>) -> Result<Self, InferError> {
+        self.reset = reset;
+        self.validate()?;
+        Ok(self)
+    }
+
+    /// Whether the step `j → i` is a reset pair (always `false` without [`ResetSpec`]).
+    pub fn is_reset(&self, j: usize, i: usize) -> bool {
+        self.reset.as_ref().is_some_and(|r| r.is_reset(j, i))
     }
 
     /// Check every shape, finiteness, symmetry and positive definiteness.
@@ -253,6 +300,15 @@ impl SldsModel {
                 for (i, e) in v.iter().enumerate() {
                     check_emission(e, &format!("emission[{i}]"), n, m)?;
                 }
+            }
+        }
+        if let Some(r) = &self.reset {
+            if r.blocks.len() != s {
+                return Err(InferError::RegimeCount {
+                    param: "reset.blocks",
+                    expected: s,
+                    found: r.blocks.len(),
+                });
             }
         }
         Ok(())
@@ -337,11 +393,14 @@ impl SldsModel {
         let lr: Vec<Array2<f64>> = (0..self.num_regimes())
             .map(|i| chol(&self.emission.get(i).r))
             .collect();
-        let init = &self.initial[s[0]];
-        let mut z = &init.mean + &draw(&chol(&init.cov), rng);
+        let lv0: Vec<Array2<f64>> = self.initial.iter().map(|x| chol(&x.cov)).collect();
+        let mut z = &self.initial[s[0]].mean + &draw(&lv0[s[0]], rng);
         for tt in 0..t {
             let i = s[tt];
-            if tt > 0 {
+            if tt > 0 && self.is_reset(s[tt - 1], i) {
+                // switch reset: z_t ~ N(mu0_i, V0_i), independent of z_{t-1}
+                z = &self.initial[i].mean + &draw(&lv0[i], rng);
+            } else if tt > 0 {
                 let d = &self.dynamics[i];
                 let xn = d.a.dot(&z) + &d.b + draw(&lq[i], rng);
                 // shift the stack
@@ -389,11 +448,89 @@ pub struct Composite {
     pub offsets: Vec<usize>,
 }
 
+/// Options of [`compose_with`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ComposeOptions {
+    /// Probability of leaving a block at each step (`slds_markov::compose_blocks`).
+    pub eps: f64,
+    /// Make every change of block a switch reset ([`ResetSpec`] with the
+    /// composite's blocks): the entered regime's state is drawn from its
+    /// initial distribution.
+    pub reset: bool,
+    /// Tie the emission across the blocks (the paper's one shared `R`): every
+    /// regime of every part must have the same `C` and `d` (bit for bit, else
+    /// [`InferError::EmissionMismatch`]), and the composite gets one shared
+    /// emission whose `R` is the average over the parts of each part's `R`
+    /// (a part with per-regime emissions contributes the average of its
+    /// regimes' `R`). Without it the emission stays shared only when all
+    /// parts share an identical emission, else it becomes per-regime.
+    pub tie_emission: bool,
+}
+
+impl ComposeOptions {
+    /// `eps` with no reset and no tying (what [`compose`] does).
+    pub fn new(eps: f64) -> Self {
+        ComposeOptions {
+            eps,
+            reset: false,
+            tie_emission: false,
+        }
+    }
+}
+
 /// Compose models (e.g. walk, jog) into one with a block chain
 /// (`slds_markov::compose_blocks(…, eps)`). All parts must share `N`, `M` and the
 /// order; the emission stays `Shared` if all parts share an identical shared
-/// emission, else it becomes `PerRegime`.
+/// emission, else it becomes `PerRegime`. Same as
+/// [`compose_with`]`(models, ComposeOptions::new(eps))`.
 pub fn compose(models: &[&SldsModel], eps: f64) -> Result<Composite, InferError> {
+    compose_with(models, ComposeOptions::new(eps))
+}
+
+/// The tied emission of [`ComposeOptions::tie_emission`].
+fn tied_emission(models: &[&SldsModel]) -> Result<Emission, InferError> {
+    let e0 = models[0].emission.get(0);
+    let mut r = Array2::<f64>::zeros(e0.r.raw_dim());
+    for (k, m) in models.iter().enumerate() {
+        let s = m.num_regimes();
+        let mut rk = Array2::<f64>::zeros(e0.r.raw_dim());
+        for i in 0..s {
+            let e = m.emission.get(i);
+            for (what, same) in [("c", e.c == e0.c), ("d", e.d == e0.d)] {
+                if !same {
+                    return Err(InferError::EmissionMismatch {
+                        index: k,
+                        regime: i,
+                        what,
+                    });
+                }
+            }
+            rk += &e.r;
+        }
+        r.scaled_add(1.0 / s as f64, &rk);
+    }
+    r /= models.len() as f64;
+    // exact symmetry (the average of symmetric matrices is symmetric up to rounding)
+    let n = r.nrows();
+    for i in 0..n {
+        for j in 0..i {
+            let v = 0.5 * (r[[i, j]] + r[[j, i]]);
+            r[[i, j]] = v;
+            r[[j, i]] = v;
+        }
+    }
+    Ok(Emission {
+        c: e0.c.clone(),
+        d: e0.d.clone(),
+        r,
+    })
+}
+
+/// Compose models into one block model with the options `opts`
+/// (docs/math.md §8): block-diagonal `Z` with rows rescaled to leave
+/// probability `eps` of jumping to another block, entered through its `pi0`;
+/// optionally switch resets at every change of block and a tied emission.
+pub fn compose_with(models: &[&SldsModel], opts: ComposeOptions) -> Result<Composite, InferError> {
     if models.is_empty() {
         return Err(InferError::InvalidParameter {
             param: "models",
@@ -419,7 +556,7 @@ pub fn compose(models: &[&SldsModel], eps: f64) -> Result<Composite, InferError>
         }
     }
     let chains: Vec<&MarkovChain> = models.iter().map(|m| &m.chain).collect();
-    let bc = slds_markov::compose_blocks(&chains, eps)?;
+    let bc = slds_markov::compose_blocks(&chains, opts.eps)?;
     let dynamics = models
         .iter()
         .flat_map(|m| m.dynamics.iter().cloned())
@@ -428,12 +565,16 @@ pub fn compose(models: &[&SldsModel], eps: f64) -> Result<Composite, InferError>
         .iter()
         .flat_map(|m| m.initial.iter().cloned())
         .collect();
-    let shared = match &m0.emission {
-        EmissionSpec::Shared(e0) => models
-            .iter()
-            .all(|m| matches!(&m.emission, EmissionSpec::Shared(e) if e == e0))
-            .then(|| e0.clone()),
-        EmissionSpec::PerRegime(_) => None,
+    let shared = if opts.tie_emission {
+        Some(tied_emission(models)?)
+    } else {
+        match &m0.emission {
+            EmissionSpec::Shared(e0) => models
+                .iter()
+                .all(|m| matches!(&m.emission, EmissionSpec::Shared(e) if e == e0))
+                .then(|| e0.clone()),
+            EmissionSpec::PerRegime(_) => None,
+        }
     };
     let emission = match shared {
         Some(e) => EmissionSpec::Shared(e),
@@ -444,7 +585,8 @@ pub fn compose(models: &[&SldsModel], eps: f64) -> Result<Composite, InferError>
                 .collect(),
         ),
     };
-    let model = SldsModel::new(bc.chain, m0.order, dynamics, initial, emission)?;
+    let model = SldsModel::new(bc.chain, m0.order, dynamics, initial, emission)?
+        .with_reset(opts.reset.then(|| ResetSpec::from_offsets(&bc.offsets)))?;
     Ok(Composite {
         model,
         offsets: bc.offsets,
@@ -519,6 +661,9 @@ pub(crate) struct Prepared {
     /// (empty for order 1).
     pub at_top: Vec<Vec<f64>>,
     pub q_top: Vec<Vec<f64>>,
+    /// Reset mask `reset[j*S + i]` of the pair `j → i` ([`ResetSpec`]); `None`
+    /// without a reset structure (then no engine takes a reset branch).
+    pub reset: Option<Vec<bool>>,
 }
 
 fn flat2(a: &Array2<f64>) -> Vec<f64> {
@@ -526,6 +671,15 @@ fn flat2(a: &Array2<f64>) -> Vec<f64> {
 }
 
 impl Prepared {
+    /// Whether the pair `j → i` resets the state to `N(m0[i], v0[i])`.
+    #[inline]
+    pub(crate) fn is_reset(&self, j: usize, i: usize) -> bool {
+        match &self.reset {
+            Some(r) => r[j * self.s + i],
+            None => false,
+        }
+    }
+
     /// Predict with regime `i`'s stacked dynamics `Ã_i, b̃_i, Q̃_i` (and the
     /// precomputed `Ã_iᵀ`).
     #[allow(clippy::too_many_arguments)]
@@ -655,6 +809,9 @@ impl Prepared {
             } else {
                 Vec::new()
             },
+            reset: model.reset.as_ref().map(|r| {
+                (0..s * s).map(|h| r.is_reset(h / s, h % s)).collect()
+            }),
         }
     }
 }

@@ -8,6 +8,43 @@
 //! `Q_X`), solved by `slds_markov::forward_backward`. With this choice
 //! `ELBO = log Z_S + H[Q_X]`, and every sweep is a pair of exact coordinate
 //! ascent steps, so the ELBO trace is non-decreasing up to round-off.
+//!
+//! # Switch resets (docs/math.md §8), order 1
+//!
+//! With reset pairs the expected complete-data log density depends on the pair
+//! `(s_{t-1}, s_t)`. Write `ξ_t[j,i] = Q_S(s_{t-1}=j, s_t=i)` and split each
+//! column into `ν_t[i] = Σ_{j: (j→i) not reset} ξ_t[j,i]` and
+//! `ρ_t[i] = Σ_{j: (j→i) reset} ξ_t[j,i]` (so `ν_t[i] + ρ_t[i] = w_t[i]`).
+//!
+//! 1. `Q_X` given `Q_S`:
+//!    `log Q_X = Σ_i w_0[i] log N(x_0; mu0_i, V0_i)
+//!     + Σ_{t≥1} Σ_i [ν_t[i] log N(x_t; A_i x_{t-1} + b_i, Q_i) + ρ_t[i] log N(x_t; mu0_i, V0_i)]
+//!     + Σ_t E_{Q_S} log N(y_t; C x_t + d, R) + const`:
+//!    the dynamics blocks of the precision get the weights `ν_t[i]`, and
+//!    `J_tt += Σ_i ρ_t[i] V0_i⁻¹`, `h_t += Σ_i ρ_t[i] V0_i⁻¹ mu0_i`.
+//! 2. `Q_S` given `Q_X`: `log Q_S(S) = E_{Q_X} log p(S, X, Y) + const` is a
+//!    chain with *pair-dependent* outputs,
+//!    `log φ_t[j,i] = E_{Q_X} log N(x_t; A_i x_{t-1} + b_i, Q_i) + e_t[i]` for a
+//!    non-reset pair and `E_{Q_X} log N(x_t; mu0_i, V0_i) + e_t[i]` for a reset
+//!    pair (`e_t[i]` the expected emission log density, `φ_0[i]` as before).
+//!    Its forward–backward is `α_0[i] = log pi0[i] + log φ_0[i]`,
+//!    `α_t[i] = logsumexp_j (α_{t-1}[j] + log Z[j][i] + log φ_t[j,i])`,
+//!    `β_{T-1} = 0`, `β_t[j] = logsumexp_i (log Z[j][i] + log φ_{t+1}[j,i] + β_{t+1}[i])`,
+//!    `log Z_S = logsumexp_i α_{T-1}[i]`, `w_t[i] ∝ exp(α_t[i] + β_t[i])`,
+//!    `ξ_t[j,i] = exp(α_{t-1}[j] + log Z[j][i] + log φ_t[j,i] + β_t[i] − log Z_S)`.
+//! 3. Bound: `E_Q log p(S, X, Y) + H[Q_S] = log Z_S` as before (the outputs are
+//!    exactly the expected log densities under `Q_X`), so again
+//!    `ELBO = log Z_S + H[Q_X]`, and both steps are exact coordinate ascent
+//!    steps: the ELBO never decreases.
+//!
+//! The first sweep needs pairwise weights: from the initial `w` they are
+//! `ξ_t[j,i] = w_t[i] · w_{t-1}[j] Z[j][i] / Σ_{j'} w_{t-1}[j'] Z[j'][i]`.
+//! EM statistics leave the reset share out (weight `ν_t[i]`).
+//!
+//! Order `p > 1` with resets is refused ([`InferError::Unsupported`]): a reset
+//! draws the whole stacked state `z_t`, i.e. fresh copies of the lagged states
+//! that the next steps' dynamics then read, which the chain over the un-stacked
+//! `x_t` cannot represent (and the stacked chain has a singular `Q̃`).
 
 use ndarray::{Array2, Array3, ArrayView2};
 use slds_gauss::{BandedPosterior, BlockBanded};
@@ -205,6 +242,16 @@ impl Engine for VariationalConfig {
         let (s, n, pdim) = (prep.s, prep.n, prep.p);
         let order = model.order;
         let t = y.nrows();
+        let reset_mode = prep.reset.is_some();
+        if reset_mode && order > 1 {
+            return Err(InferError::Unsupported {
+                engine: "variational",
+                reason: format!(
+                    "switch resets need order 1 (the model has order {order}): a reset redraws \
+                     the lagged states, which the un-stacked Gaussian chain cannot represent"
+                ),
+            });
+        }
         let nb = t + order - 1; // blocks x_{-p+1} .. x_{T-1}
         let wdim = (order + 1) * n;
         let terms: Vec<RegimeTerms> = (0..s)
@@ -269,6 +316,22 @@ impl Engine for VariationalConfig {
             }
         };
 
+        // reset mode: pairwise weights ξ_t[j,i] at (t·S + j)·S + i (t ≥ 1), their
+        // non-reset / reset column sums ν, ρ, the reset outputs, and the
+        // pair-output forward-backward
+        let mut pxi = if reset_mode {
+            initial_pairs(&prep, w.view())
+        } else {
+            Vec::new()
+        };
+        let mut nu = vec![0.0; if reset_mode { t * s } else { 0 }];
+        let mut rho = vec![0.0; nu.len()];
+        let mut lreset = vec![0.0; nu.len()];
+        let mut pfb = if reset_mode {
+            Some(PairFb::new(t, s))
+        } else {
+            None
+        };
         let mut trace = Vec::new();
         let mut mat = vec![0.0; wdim * wdim];
         let mut vec_w = vec![0.0; wdim];
@@ -304,12 +367,43 @@ impl Engine for VariationalConfig {
                     jb.h[[u, c]] += vec_w[r * n + c];
                 }
             }
+            if reset_mode {
+                split_pairs(&prep, t, &pxi, &mut nu, &mut rho);
+                // reset terms ρ_t[i] log N(x_t; mu0_i, V0_i) (order 1: z_t = x_t)
+                for tt in 1..t {
+                    mat[..pz * pz].fill(0.0);
+                    vec_w[..pz].fill(0.0);
+                    for i in 0..s {
+                        let ri = rho[tt * s + i];
+                        if ri == 0.0 {
+                            continue;
+                        }
+                        for k in 0..pz * pz {
+                            mat[k] += ri * terms[i].v0inv[k];
+                        }
+                        for a in 0..pz {
+                            let v: f64 = (0..pz)
+                                .map(|b| terms[i].v0inv[a * pz + b] * prep.m0[i][b])
+                                .sum();
+                            vec_w[a] += ri * v;
+                        }
+                    }
+                    add_window(&mut jb, &[tt], &mat[..pz * pz], n)?;
+                    for c in 0..n {
+                        jb.h[[tt, c]] += vec_w[c];
+                    }
+                }
+            }
             // dynamics
             for tt in 1..t {
                 mat.fill(0.0);
                 vec_w.fill(0.0);
                 for i in 0..s {
-                    let wi = w[[tt, i]];
+                    let wi = if reset_mode {
+                        nu[tt * s + i]
+                    } else {
+                        w[[tt, i]]
+                    };
                     if wi == 0.0 {
                         continue;
                     }
@@ -427,15 +521,51 @@ impl Engine for VariationalConfig {
                         logq[[tt, i]] =
                             -0.5 * quad - 0.5 * tr.logdet_q - 0.5 * n as f64 * LN_2PI + em_term[i];
                     }
+                    if reset_mode {
+                        // E log N(x_t; mu0_i, V0_i) (order 1: the block u = t)
+                        let (mm, ss) = (&mut mom_m[..pz], &mut mom_s[..pz * pz]);
+                        window_moments(&post, &[u], n, mm, ss);
+                        for i in 0..s {
+                            let vi = &terms[i].v0inv;
+                            let mu = &prep.m0[i];
+                            let mut quad = 0.0;
+                            for a in 0..pz {
+                                for b in 0..pz {
+                                    quad += vi[a * pz + b]
+                                        * (ss[a * pz + b] - mu[a] * mm[b] - mm[a] * mu[b]
+                                            + mu[a] * mu[b]);
+                                }
+                            }
+                            lreset[tt * s + i] = -0.5 * quad
+                                - 0.5 * terms[i].logdet_v0
+                                - 0.5 * pz as f64 * LN_2PI
+                                + em_term[i];
+                        }
+                    }
                 }
             }
             // 3. w given q
-            let fb = forward_backward(&model.chain, logq.view(), &FbOptions { pairwise: false })?;
-            w = fb.marginals;
-            xi = fb.expected_transitions;
+            let log_zs = if let Some(pf) = pfb.as_mut() {
+                let lzs = pf.run(&prep, logq.view(), &lreset)?;
+                w.assign(&pf.marginals);
+                pxi.copy_from_slice(&pf.xi);
+                xi.fill(0.0);
+                for tt in 1..t {
+                    for h in 0..s * s {
+                        xi[[h / s, h % s]] += pxi[tt * s * s + h];
+                    }
+                }
+                lzs
+            } else {
+                let fb =
+                    forward_backward(&model.chain, logq.view(), &FbOptions { pairwise: false })?;
+                w = fb.marginals;
+                xi = fb.expected_transitions;
+                fb.log_likelihood
+            };
             // 4. bound
             let entropy = 0.5 * (nb * n) as f64 * (1.0 + LN_2PI) - 0.5 * post.log_det_precision;
-            let elbo = fb.log_likelihood + entropy;
+            let elbo = log_zs + entropy;
             qx = Some(post);
             let prev = trace.last().copied();
             trace.push(elbo);
@@ -481,10 +611,17 @@ impl Engine for VariationalConfig {
                     zpzp[a * pdim + b] = mom_s[(n + a) * wdim + n + b];
                 }
             }
+            if reset_mode {
+                split_pairs(&prep, t, &pxi, &mut nu, &mut rho);
+            }
             for i in 0..s {
                 stats.add_transition(
                     i,
-                    w[[tt, i]],
+                    if reset_mode {
+                        nu[tt * s + i]
+                    } else {
+                        w[[tt, i]]
+                    },
                     n,
                     &mom_m[..pdim],
                     &mom_m[n..n + pdim],
@@ -509,5 +646,137 @@ impl Engine for VariationalConfig {
             stats: Some(stats),
             smoothed: true,
         })
+    }
+}
+
+/// Kim-style pairwise weights from marginals `w` (module docs), `t ≥ 1`.
+fn initial_pairs(prep: &Prepared, w: ArrayView2<f64>) -> Vec<f64> {
+    let (t, s) = w.dim();
+    let mut out = vec![0.0; t * s * s];
+    for tt in 1..t {
+        for i in 0..s {
+            let tot: f64 = (0..s)
+                .map(|j| w[[tt - 1, j]] * prep.log_z[j * s + i].exp())
+                .sum();
+            for j in 0..s {
+                out[(tt * s + j) * s + i] = if tot > 0.0 {
+                    w[[tt, i]] * w[[tt - 1, j]] * prep.log_z[j * s + i].exp() / tot
+                } else {
+                    w[[tt, i]] * w[[tt - 1, j]]
+                };
+            }
+        }
+    }
+    out
+}
+
+/// `ν_t[i]` (non-reset) and `ρ_t[i]` (reset) column sums of `ξ_t`.
+fn split_pairs(prep: &Prepared, t: usize, pxi: &[f64], nu: &mut [f64], rho: &mut [f64]) {
+    let s = prep.s;
+    nu.fill(0.0);
+    rho.fill(0.0);
+    for tt in 1..t {
+        for j in 0..s {
+            for i in 0..s {
+                let v = pxi[(tt * s + j) * s + i];
+                if prep.is_reset(j, i) {
+                    rho[tt * s + i] += v;
+                } else {
+                    nu[tt * s + i] += v;
+                }
+            }
+        }
+    }
+}
+
+/// Forward–backward of a chain with pair-dependent outputs (module docs, step 2).
+pub(crate) struct PairFb {
+    t: usize,
+    s: usize,
+    alpha: Vec<f64>,
+    beta: Vec<f64>,
+    buf: Vec<f64>,
+    /// `T × S` marginals.
+    pub marginals: Array2<f64>,
+    /// `ξ_t[j,i]` at `(t·S + j)·S + i` (`t ≥ 1`; `t = 0` entries are zero).
+    pub xi: Vec<f64>,
+}
+
+impl PairFb {
+    pub(crate) fn new(t: usize, s: usize) -> Self {
+        PairFb {
+            t,
+            s,
+            alpha: vec![0.0; t * s],
+            beta: vec![0.0; t * s],
+            buf: vec![0.0; s],
+            marginals: Array2::zeros((t, s)),
+            xi: vec![0.0; t * s * s],
+        }
+    }
+
+    /// Outputs: `logq[t,i]` for non-reset pairs (and `t = 0`), `lreset[t·S + i]`
+    /// for reset pairs. Returns `log Z_S`.
+    pub(crate) fn run(
+        &mut self,
+        prep: &Prepared,
+        logq: ArrayView2<f64>,
+        lreset: &[f64],
+    ) -> Result<f64, InferError> {
+        let (t, s) = (self.t, self.s);
+        let phi = |tt: usize, j: usize, i: usize| -> f64 {
+            if prep.is_reset(j, i) {
+                lreset[tt * s + i]
+            } else {
+                logq[[tt, i]]
+            }
+        };
+        for i in 0..s {
+            self.alpha[i] = prep.log_pi0[i] + logq[[0, i]];
+        }
+        for tt in 1..t {
+            for i in 0..s {
+                for j in 0..s {
+                    self.buf[j] = self.alpha[(tt - 1) * s + j] + prep.log_z[j * s + i] + phi(tt, j, i);
+                }
+                self.alpha[tt * s + i] = kern::logsumexp(&self.buf);
+            }
+        }
+        let log_zs = kern::logsumexp(&self.alpha[(t - 1) * s..]);
+        if !log_zs.is_finite() {
+            return Err(InferError::InvalidParameter {
+                param: "y",
+                reason: "the variational switching chain has zero probability".into(),
+            });
+        }
+        self.beta[(t - 1) * s..].fill(0.0);
+        for tt in (0..t - 1).rev() {
+            for j in 0..s {
+                for i in 0..s {
+                    self.buf[i] =
+                        prep.log_z[j * s + i] + phi(tt + 1, j, i) + self.beta[(tt + 1) * s + i];
+                }
+                self.beta[tt * s + j] = kern::logsumexp(&self.buf);
+            }
+        }
+        for tt in 0..t {
+            for i in 0..s {
+                self.marginals[[tt, i]] =
+                    (self.alpha[tt * s + i] + self.beta[tt * s + i] - log_zs).exp();
+            }
+            if tt > 0 {
+                for j in 0..s {
+                    for i in 0..s {
+                        self.xi[(tt * s + j) * s + i] = (self.alpha[(tt - 1) * s + j]
+                            + prep.log_z[j * s + i]
+                            + phi(tt, j, i)
+                            + self.beta[tt * s + i]
+                            - log_zs)
+                            .exp();
+                    }
+                }
+            }
+        }
+        Ok(log_zs)
     }
 }

@@ -1,4 +1,10 @@
 //! Approximate Viterbi (slds-math §4, paper §3.1).
+//!
+//! Switch resets (docs/math.md §8): the hypothesis `(j → i)` of a reset pair is
+//! predicted by `N(mu0_i, V0_i)` instead of regime `i`'s dynamics applied to
+//! `j`'s filtered state; its update is the same for every reset `j` of a given
+//! `i`, so it is computed once and copied. The backtracked path is smoothed by
+//! the path RTS, which stops at the path's resets (see `lds.rs`).
 
 use ndarray::{Array2, Array3, ArrayView1, ArrayView2};
 
@@ -72,14 +78,19 @@ impl ViterbiCore {
                         f64::NEG_INFINITY
                     };
                 } else {
-                    self.prep.predict(
-                        i,
-                        &mut self.ws,
-                        &self.m[j * p..(j + 1) * p],
-                        &self.pc[j * pp..(j + 1) * pp],
-                        mp,
-                        ppred,
-                    );
+                    if self.prep.is_reset(j, i) {
+                        mp.copy_from_slice(&self.prep.m0[i]);
+                        ppred.copy_from_slice(&self.prep.v0[i]);
+                    } else {
+                        self.prep.predict(
+                            i,
+                            &mut self.ws,
+                            &self.m[j * p..(j + 1) * p],
+                            &self.pc[j * pp..(j + 1) * pp],
+                            mp,
+                            ppred,
+                        );
+                    }
                     self.prior[h] = self.score[j] + self.prep.log_z[j * s + i];
                 }
             }
@@ -95,8 +106,19 @@ impl ViterbiCore {
         }
         let nj = if self.t == 0 { 1 } else { s };
         for i in 0..s {
+            // first reset predecessor of i: its update serves every reset j
+            let mut reset_h: Option<usize> = None;
             for j in 0..nj {
                 let h = i * s + j;
+                if self.t > 0 && self.prep.is_reset(j, i) {
+                    if let Some(h0) = reset_h {
+                        self.hl[h] = self.hl[h0];
+                        self.hm.copy_within(h0 * p..(h0 + 1) * p, h * p);
+                        self.hp.copy_within(h0 * pp..(h0 + 1) * pp, h * pp);
+                        continue;
+                    }
+                    reset_h = Some(h);
+                }
                 self.hl[h] = self
                     .prep
                     .update(
@@ -178,7 +200,7 @@ impl Engine for ViterbiConfig {
         lds.filter(&prep, &path, y)?;
         lds.smooth(&prep, &path)?;
         let mut stats = SuffStats::zeros(s, n, p);
-        lds.add_stats(&mut stats, n, &path, 1.0);
+        lds.add_stats(&prep, &mut stats, n, &path, 1.0);
         stats.finish_init(&prep.m0, &prep.v0);
         let mut sw = Array2::zeros((t, s));
         let mut xi = Array2::zeros((s, s));
