@@ -72,6 +72,15 @@ impl std::str::FromStr for EngineKind {
 /// Regime-conditioned sufficient statistics (slds-math §7) on the stacked state
 /// `z_t` (dimension `P = N·p`), with `xbar_t = [z_{t-1}; 1]` and `x_t` the first
 /// `N` entries of `z_t`. Sums run over `t ≥ 1`.
+///
+/// For a model with a switch-reset structure ([`crate::ResetSpec`]) the sums
+/// leave the reset steps out (weights `Σ_{j: (j→i) not reset} ξ_t[j,i]`): a
+/// reset step's `z_t` does not depend on `z_{t-1}`, so it carries no
+/// information on `A_i, b_i, Q_i`. The initial-state moments stay those of
+/// `t = 0` (so `pi0`'s M-step is unchanged); an M-step for `mu0_i, V0_i` from
+/// them ignores the reset draws, so EM on a reset model is not an exact
+/// M-step for the initial states (composites are built from fitted parts and
+/// not re-fitted).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SuffStats {
     /// `W_i = Σ_{t≥1} P(s_t = i | Y)`.

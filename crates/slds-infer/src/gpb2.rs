@@ -23,10 +23,24 @@
 //! `p(z_t | s_t=j, s_{t+1}=k, Y) = p(z_t | s_t=j, s_{t+1}=k, y_{0:t}) = p(z_t | s_t=j, y_{0:t})`
 //! (the last step because `s_{t+1}` depends on the past only through `s_t`):
 //! `mˢ_{t|jk} = m_{t|j}`, `Pˢ_{t|jk} = P_{t|j}` and `V_{t+1,t|jk} = 0` — the
-//! RTS step with gain `G = 0`. The weights `U[j,k]` keep Kim's approximation,
-//! the collapse over `k` is unchanged, and the pair's step is left out of
+//! RTS step with gain `G = 0`. The collapse over `k` is unchanged, and the
+//! pair's step is left out of
 //! regime `k`'s dynamics statistics (its `z_{t+1}` does not depend on `z_t`);
 //! `P(s_t=j, s_{t+1}=k | Y)` still counts in the expected transitions.
+//!
+//! Weights: exactly, `P(s_t=j | s_{t+1}=k, Y) ∝ M_t[j] Z[j][k] p(y_{t+1:T-1} | s_t=j, s_{t+1}=k, y_{0:t})`.
+//! Kim's `U[j,k]` drops the last factor. With resets that factor is far from
+//! constant in `j`: whether `y_{t+1}` is explained by a fresh draw from
+//! `N(mu0_k, V0_k)` (reset `j`) or by `k`'s dynamics from `m_{t|j}` (same-block
+//! `j`) is exactly what decides a change of block, and dropping it blurs the
+//! smoothed marginals around every join (mean TV to exact 0.07 on the random
+//! reset composites of `tests/reset.rs`, against 0.02 for the same models
+//! without resets). For a model with reset pairs the smoother therefore keeps
+//! the factor's first term, the filter's pair likelihood `L_{t+1}[j,k]`, and
+//! drops only `p(y_{t+2:} | …)`:
+//! `U[j,k] = M_t[j] Z[j][k] L_{t+1}[j,k] / Σ_{j'} (…) = M2_{t+1}[j,k] / M_{t+1}[k]`,
+//! the filter's own pairwise posterior at `t+1` (stored, `T·S²` numbers, only
+//! for reset models). Models without reset pairs keep Kim's `U`.
 
 use ndarray::{Array2, Array3, ArrayView1, ArrayView2};
 
@@ -76,7 +90,9 @@ pub(crate) struct Gpb2Core {
     ppred: Vec<f64>,
     hm: Vec<f64>,
     hp: Vec<f64>,
-    lw: Vec<f64>,
+    /// Pair log weights `log M_{t-1}[j] + log Z[j][i] + log L[j,i]` at
+    /// `h = i*S + j` after a step `t ≥ 1` (unnormalised).
+    pub lw: Vec<f64>,
     wtmp: Vec<f64>,
     ybuf: Vec<f64>,
     ws: Ws,
@@ -239,8 +255,18 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
     let mut f_logm = vec![0.0; t * s];
     let mut f_m = vec![0.0; t * s * p];
     let mut f_p = vec![0.0; t * s * pk];
+    // reset models: the filter's pairwise log posterior log M2_t[j,i] at (t·S + j)·S + i
+    let pair_weights = core.prep.reset.is_some();
+    let mut f_pair = vec![f64::NEG_INFINITY; if pair_weights { t * s * s } else { 0 }];
     for tt in 0..t {
-        core.step(y.row(tt))?;
+        let inc = core.step(y.row(tt))?;
+        if pair_weights && tt > 0 {
+            for j in 0..s {
+                for i in 0..s {
+                    f_pair[(tt * s + j) * s + i] = core.lw[i * s + j] - inc;
+                }
+            }
+        }
         f_logm[tt * s..(tt + 1) * s].copy_from_slice(&core.logm);
         f_m[tt * s * p..(tt + 1) * s * p].copy_from_slice(&core.m);
         for j in 0..s {
@@ -343,10 +369,15 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
                 &mut zz_next[k * pp..(k + 1) * pp],
             );
         }
-        // U[j,k] from the FILTERED weights M_t (Kim's approximation)
+        // U[j,k] from the FILTERED weights M_t (Kim's approximation), or with
+        // resets the filter's pairwise posterior at t+1 (module docs)
         for k in 0..s {
             for j in 0..s {
-                col[j] = logm[j] + prep.log_z[j * s + k];
+                col[j] = if pair_weights {
+                    f_pair[((tt + 1) * s + j) * s + k]
+                } else {
+                    logm[j] + prep.log_z[j * s + k]
+                };
             }
             kern::softmax(&col, &mut colw);
             for j in 0..s {

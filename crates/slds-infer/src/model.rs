@@ -662,7 +662,8 @@ pub(crate) struct Prepared {
     pub at_top: Vec<Vec<f64>>,
     pub q_top: Vec<Vec<f64>>,
     /// Reset mask `reset[j*S + i]` of the pair `j → i` ([`ResetSpec`]); `None`
-    /// without a reset structure (then no engine takes a reset branch).
+    /// without a reset structure or when it has no reset pair (then every
+    /// engine runs exactly its plain code).
     pub reset: Option<Vec<bool>>,
 }
 
@@ -809,9 +810,12 @@ impl Prepared {
             } else {
                 Vec::new()
             },
-            reset: model.reset.as_ref().map(|r| {
-                (0..s * s).map(|h| r.is_reset(h / s, h % s)).collect()
-            }),
+            // a reset structure without reset pairs (one block) is the plain model
+            reset: model
+                .reset
+                .as_ref()
+                .map(|r| (0..s * s).map(|h| r.is_reset(h / s, h % s)).collect::<Vec<_>>())
+                .filter(|mask| mask.iter().any(|&b| b)),
         }
     }
 }

@@ -90,6 +90,40 @@ pub fn random_model(
     .expect("valid random model")
 }
 
+/// A random switch-reset composite (docs/math.md §8): one [`random_model`] per
+/// entry of `sizes` (that many regimes each, all with state dim `n`, obs dim
+/// `m`, order `order`), all given the first part's emission, composed with
+/// probability `eps` of leaving a block and a reset at every change of block
+/// ([`crate::compose_with`] with `reset: true`).
+pub fn random_reset_composite(
+    rng: &mut impl Rng,
+    sizes: &[usize],
+    n: usize,
+    m: usize,
+    order: usize,
+    separation: f64,
+    eps: f64,
+) -> crate::Composite {
+    let mut parts: Vec<SldsModel> = sizes
+        .iter()
+        .map(|&s| random_model(rng, s, n, m, order, separation))
+        .collect();
+    let e0 = parts[0].emission.clone();
+    for p in &mut parts[1..] {
+        p.emission = e0.clone();
+    }
+    let refs: Vec<&SldsModel> = parts.iter().collect();
+    crate::compose_with(
+        &refs,
+        crate::ComposeOptions {
+            eps,
+            reset: true,
+            tie_emission: false,
+        },
+    )
+    .expect("valid random composite")
+}
+
 /// Mean over `t` of the total variation `½ Σ_i |a[t,i] − b[t,i]|` between two `T × S` marginal matrices.
 pub fn mean_tv(a: ArrayView2<f64>, b: ArrayView2<f64>) -> f64 {
     let t = a.nrows().max(1);

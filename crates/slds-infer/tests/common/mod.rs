@@ -79,6 +79,14 @@ pub fn dense_path(model: &SldsModel, path: &[usize], y: ArrayView2<f64>) -> Path
     mu.slice_mut(s![..p]).assign(&model.initial[i0].mean);
     sig.slice_mut(s![..p, ..p]).assign(&model.initial[i0].cov);
     for tt in 1..t {
+        if model.is_reset(path[tt - 1], path[tt]) {
+            // switch reset: z_t ~ N(mu0_i, V0_i), independent of the past
+            let init = &model.initial[path[tt]];
+            mu.slice_mut(s![tt * p..(tt + 1) * p]).assign(&init.mean);
+            sig.slice_mut(s![tt * p..(tt + 1) * p, tt * p..(tt + 1) * p])
+                .assign(&init.cov);
+            continue;
+        }
         let (a, b, q) = model.stacked_dynamics(path[tt]);
         let prev = mu.slice(s![(tt - 1) * p..tt * p]).to_owned();
         mu.slice_mut(s![tt * p..(tt + 1) * p])
@@ -171,7 +179,7 @@ pub struct Brute {
     pub mean: Array2<f64>,
     pub cov: Array3<f64>,
     pub map_path: Vec<usize>,
-    /// Σ_{t≥1} Σ_paths w 1[s_t=i] E[x_t [z_{t-1};1]ᵀ]
+    /// Σ_{t≥1, not a reset step} Σ_paths w 1[s_t=i] E[x_t [z_{t-1};1]ᵀ]
     pub s_x_xbar: Array3<f64>,
     pub s_xbar_xbar: Array3<f64>,
     pub s_xx: Array3<f64>,
@@ -236,7 +244,7 @@ pub fn brute(model: &SldsModel, y: ArrayView2<f64>) -> Brute {
                         w * (post.cov[[tt, a, b]] + post.mean[[tt, a]] * post.mean[[tt, b]]);
                 }
             }
-            if tt > 0 {
+            if tt > 0 && !model.is_reset(path[tt - 1], path[tt]) {
                 let i = path[tt];
                 out.w[i] += w;
                 for a in 0..n {
