@@ -86,7 +86,7 @@ pub fn one_regime_model() -> SldsModel {
 }
 
 /// The schema example of the model-file format (S = 2, N = 1, M = 1, p = 2,
-/// per-regime emissions, blocks), written by hand as documentation.
+/// per-regime emissions, blocks, switch resets), written by hand as documentation.
 pub const SCHEMA_EXAMPLE: &str = r#"{
   "format": "slds-model",
   "version": 1,
@@ -111,7 +111,8 @@ pub const SCHEMA_EXAMPLE: &str = r#"{
   "blocks": [
     { "name": "slow", "offset": 0, "len": 1 },
     { "name": "fast", "offset": 1, "len": 1 }
-  ]
+  ],
+  "reset": { "blocks": [0, 1] }
 }
 "#;
 

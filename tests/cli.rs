@@ -869,3 +869,83 @@ fn bad_arguments_exit_2_with_one_line() {
         Some(&out),
     );
 }
+
+#[test]
+fn compose_reset_and_tie_emission() {
+    let dir = tempfile::tempdir().unwrap();
+    let help = ok(slds().args(["compose", "--help"]));
+    for needle in ["--reset", "--tie-emission", "average", "initial-state"] {
+        assert!(help.contains(needle), "compose --help lacks {needle:?}");
+    }
+    // one_regime with two_regime's C and d but its own R
+    let read = |p: &Path| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let two = read(&fixture("two_regime.json"));
+    let mut one = read(&fixture("one_regime.json"));
+    one["emission"]["c"] = two["emission"]["c"].clone();
+    one["emission"]["d"] = two["emission"]["d"].clone();
+    one["emission"]["r"] = serde_json::json!([[0.15, 0.0], [0.0, 0.25]]);
+    let one_c = dir.path().join("one_c.json");
+    std::fs::write(&one_c, one.to_string()).unwrap();
+    let r2 = &two["emission"]["r"];
+    for ext in ["json", "bin"] {
+        let both = dir.path().join(format!("both.{ext}"));
+        ok(slds()
+            .arg("compose")
+            .arg(fixture("two_regime.json"))
+            .arg(&one_c)
+            .args(["--reset", "--tie-emission", "--eps", "0.02", "--out"])
+            .arg(&both));
+        let m = slds::learn::load_model(&both).unwrap();
+        assert_eq!(
+            m.reset,
+            Some(slds::infer::ResetSpec {
+                blocks: vec![0, 0, 1]
+            })
+        );
+        let slds::infer::EmissionSpec::Shared(e) = &m.emission else {
+            panic!("--tie-emission must give a shared emission")
+        };
+        for (a, want) in [(0, 0.15), (1, 0.25)] {
+            let avg = 0.5 * (r2[a][a].as_f64().unwrap() + want);
+            assert!((e.r[[a, a]] - avg).abs() < 1e-15, "{} vs {avg}", e.r[[a, a]]);
+        }
+        if ext == "json" {
+            let v = read(&both);
+            assert_eq!(v["reset"]["blocks"], serde_json::json!([0, 0, 1]));
+        }
+        // every engine segments with it (order 1, so variational included)
+        for engine in ["viterbi", "gpb1", "gpb2", "variational"] {
+            let seg = dir.path().join(format!("seg-{engine}-{ext}.csv"));
+            ok(slds()
+                .arg("segment")
+                .arg(&both)
+                .arg(fixture("two_regime.csv"))
+                .args(["--engine", engine, "--out"])
+                .arg(&seg));
+            assert!(std::fs::read_to_string(&seg).unwrap().lines().count() > 1);
+        }
+    }
+    // without --reset the file has no reset field
+    let plain = dir.path().join("plain.json");
+    ok(slds()
+        .arg("compose")
+        .arg(fixture("two_regime.json"))
+        .arg(&one_c)
+        .arg("--out")
+        .arg(&plain));
+    assert!(read(&plain).get("reset").is_none());
+    // --tie-emission with different C: one line naming both files
+    let out = dir.path().join("bad.json");
+    fails(
+        slds()
+            .arg("compose")
+            .arg(fixture("two_regime.json"))
+            .arg(fixture("one_regime.json"))
+            .args(["--tie-emission", "--out"])
+            .arg(&out),
+        &["one_regime.json", "two_regime.json", "`c`", "--tie-emission"],
+        Some(&out),
+    );
+}

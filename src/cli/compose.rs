@@ -14,7 +14,17 @@ use super::common;
 The regimes of the parts are stacked in the order given; within a block the part's own \
 transitions are kept with weight 1 − eps, and with probability eps the chain leaves the \
 block for another block's entry distribution. The block names and offsets are stored in the \
-model file (the `blocks` field) for `slds segment`. All parts must share N, M and the order."
+model file (the `blocks` field) for `slds segment`. All parts must share N, M and the order.\n\n\
+Switch resets (--reset): a change of block draws the continuous state afresh from the entered \
+regime's initial-state distribution (its `initial_state` mean and covariance) instead of \
+continuing the motion, so a splice of two recordings is not charged to either block's process \
+noise (Bracegirdle & Barber, AISTATS 2011). Stored in the model file's `reset` field and used by \
+every engine (variational: order 1 only).\n\n\
+Emission: without --tie-emission the composite shares the emission only if all parts have an \
+identical one, else each regime keeps its part's C, d, R. With --tie-emission all parts must \
+have the same C and d (else an error names the part and regime), and the composite gets one \
+shared emission whose R is the average of the parts' R (a part with per-regime emissions \
+contributes the average of its regimes' R): the paper's one shared R."
 )]
 pub struct ComposeArgs {
     /// Model files (two or more, or one to name its block).
@@ -26,6 +36,14 @@ pub struct ComposeArgs {
     /// Probability of switching block at each step.
     #[arg(long, default_value_t = 0.01)]
     pub eps: f64,
+    /// Switch resets: a change of block redraws the state from the entered regime's
+    /// initial-state distribution [default: off].
+    #[arg(long)]
+    pub reset: bool,
+    /// Tie the emission across the parts: require equal C and d, share the average R
+    /// [default: off, per-regime emission when the parts' emissions differ].
+    #[arg(long)]
+    pub tie_emission: bool,
     /// Output model file (`.json` = JSON, else bincode).
     #[arg(long, short)]
     pub out: PathBuf,
@@ -79,11 +97,23 @@ pub fn run(a: ComposeArgs) -> Result<()> {
         }
     }
     let refs: Vec<&slds::infer::SldsModel> = files.iter().map(|f| &f.model).collect();
-    let comp = slds::infer::compose(&refs, a.eps).map_err(|e| {
+    let opts = slds::infer::ComposeOptions {
+        eps: a.eps,
+        reset: a.reset,
+        tie_emission: a.tie_emission,
+    };
+    let comp = slds::infer::compose_with(&refs, opts).map_err(|e| {
         let detail = match &e {
             slds::infer::InferError::IncompatibleModels { index, .. } => {
                 format!(
                     " ({} vs {})",
+                    a.models[*index].display(),
+                    a.models[0].display()
+                )
+            }
+            slds::infer::InferError::EmissionMismatch { index, .. } => {
+                format!(
+                    " ({} vs {}; --tie-emission needs equal C and d)",
                     a.models[*index].display(),
                     a.models[0].display()
                 )

@@ -338,9 +338,7 @@ fn all_reset_chain_gpb2_and_viterbi_are_exact() {
         let vi = run(EngineKind::Viterbi, &model, &y);
         assert_eq!(vi.map_path, ex.map_path, "seed {seed}");
         if order == 1 {
-            // the variational family contains the exact posterior here (Q_X
-            // factorises over t given the regimes only through the moments, so
-            // it is a bound; it is checked to be one)
+            // mean field cannot represent x_t's dependence on s_t: a bound only
             let vb = run(EngineKind::Variational, &model, &y);
             assert!(vb.objective <= ex.objective + 1e-8);
         }
@@ -538,4 +536,28 @@ fn reset_composite_segments_splices_at_least_as_well() {
     );
     assert!(acc_r >= acc_p, "gpb2: reset {acc_r} < plain {acc_p}");
     assert!(vacc_r >= vacc_p, "viterbi: reset {vacc_r} < plain {vacc_p}");
+}
+
+/// The online filters share the batch engines' step code, resets included.
+#[test]
+fn online_filters_match_batch_with_resets() {
+    let mut r = rng(13);
+    let comp = random_reset_composite(&mut r, &[2, 1], 2, 2, 1, 1.0, 0.2);
+    let model = comp.model;
+    let y = model.sample(12, &mut r).y;
+    let g2 = run(EngineKind::Gpb2, &model, &y);
+    let g1 = run(EngineKind::Gpb1, &model, &y);
+    let vi = run(EngineKind::Viterbi, &model, &y);
+    let mut og2 = slds_infer::online::OnlineGpb2::new(&model).unwrap();
+    let mut og1 = slds_infer::online::OnlineGpb1::new(&model).unwrap();
+    let mut ov = slds_infer::online::OnlineViterbi::new(&model).unwrap();
+    for t in 0..12 {
+        og2.push(y.row(t)).unwrap();
+        og1.push(y.row(t)).unwrap();
+        ov.update(y.row(t)).unwrap();
+    }
+    assert_eq!(og2.log_likelihood(), g2.objective);
+    assert_eq!(og1.log_likelihood(), g1.objective);
+    assert_eq!(ov.best().1, vi.objective);
+    assert_eq!(&ov.map_path(), vi.map_path.as_ref().unwrap());
 }

@@ -10,9 +10,15 @@
 //!   "dynamics": [ { "a": [[N × N·p]], "b": [N], "q": [[N×N]] } … one per regime ],
 //!   "initial_state": [ { "mean": [N·p], "cov": [[N·p × N·p]] } … one per regime ],
 //!   "emission": { "c": [[M×N]], "d": [M], "r": [[M×M]] },   // or a list, one per regime
-//!   "blocks": [ { "name": "walk", "offset": 0, "len": 4 }, … ]  // optional
+//!   "blocks": [ { "name": "walk", "offset": 0, "len": 4 }, … ],  // optional
+//!   "reset": { "blocks": [S integers] }                            // optional
 //! }
 //! ```
+//!
+//! `reset` is the switch-reset structure (`slds_infer::ResetSpec`): `blocks[i]`
+//! is the block of regime `i`, and a step between regimes of different blocks
+//! draws the state afresh from the entered regime's `initial_state`
+//! (`slds compose --reset` writes it). Files without it are plain models.
 //!
 //! Unknown extra fields are ignored. Loading checks that the header counts
 //! match every array (errors name the field, e.g. `dynamics[1].a[2]`), then
@@ -22,6 +28,8 @@
 //!
 //! `b"SLDSMDL\0"`, then the format version as a little-endian `u32`
 //! ([`FORMAT_VERSION`]), then a little-endian `u32` kind tag ([`KIND_MODEL_FILE`]),
+//! (or [`KIND_MODEL_FILE_RESET`] for a model with a reset structure, whose
+//! payload is followed by the reset blocks as a `Vec<u64>`),
 //! then the [`ModelDto`] encoded with `bincode::serde` and
 //! `bincode::config::standard()` (decoding is limited to [`BINCODE_LIMIT`] bytes
 //! of claimed memory, and trailing bytes are an error).
@@ -34,7 +42,7 @@ use std::path::Path;
 
 use ndarray::{Array1, Array2};
 use serde::{Deserialize, Serialize};
-use slds_infer::{Dynamics, Emission, EmissionSpec, InitialState, SldsModel};
+use slds_infer::{Dynamics, Emission, EmissionSpec, InitialState, ResetSpec, SldsModel};
 use slds_markov::MarkovChain;
 
 use crate::LearnError;
@@ -47,6 +55,10 @@ pub const FORMAT_VERSION: u32 = 1;
 pub const MAGIC: &[u8; 8] = b"SLDSMDL\0";
 /// Kind tag of a bincode model file (a model with optional blocks).
 pub const KIND_MODEL_FILE: u32 = 1;
+/// Kind tag of a bincode model file with a switch-reset structure: the
+/// [`KIND_MODEL_FILE`] payload followed by the reset blocks. Models without
+/// one are written with [`KIND_MODEL_FILE`], byte for byte as before.
+pub const KIND_MODEL_FILE_RESET: u32 = 2;
 /// Upper bound on the memory a bincode decode may claim (256 MiB).
 pub const BINCODE_LIMIT: usize = 256 << 20;
 
@@ -139,6 +151,23 @@ pub struct ModelDto {
     /// Optional block structure.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub blocks: Option<Vec<Block>>,
+    /// Optional switch-reset structure.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reset: Option<ResetDto>,
+}
+
+/// The switch-reset structure in the file schema (`slds_infer::ResetSpec`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ResetDto {
+    /// The block of every regime (length `S`).
+    pub blocks: Vec<usize>,
+}
+
+/// Bincode payload of [`KIND_MODEL_FILE_RESET`].
+#[derive(Serialize, Deserialize)]
+struct BinResetDto {
+    base: BinDto,
+    reset_blocks: Vec<u64>,
 }
 
 /// Bincode payload: same content, without the JSON-only serde attributes
@@ -166,6 +195,7 @@ enum BinEmissions {
 }
 
 impl From<ModelDto> for BinDto {
+    /// Drops `reset` (carried by [`BinResetDto`]).
     fn from(d: ModelDto) -> Self {
         BinDto {
             format: d.format,
@@ -205,6 +235,7 @@ impl From<BinDto> for ModelDto {
                 BinEmissions::PerRegime(v) => EmissionsDto::PerRegime(v),
             },
             blocks: d.blocks,
+            reset: None,
         }
     }
 }
@@ -257,6 +288,9 @@ impl ModelDto {
                 }
             },
             blocks: blocks.map(|b| b.to_vec()),
+            reset: model.reset.as_ref().map(|r| ResetDto {
+                blocks: r.blocks.clone(),
+            }),
         }
     }
 
@@ -329,7 +363,24 @@ impl ModelDto {
         if let Some(blocks) = &self.blocks {
             check_blocks(blocks, s)?;
         }
-        let model = SldsModel::new(chain, p, dynamics, initial, emission)?;
+        let reset = match &self.reset {
+            Some(r) => {
+                if r.blocks.len() != s {
+                    return Err(LearnError::field(
+                        "reset.blocks",
+                        format!(
+                            "has {} entries, the header says {s} regimes",
+                            r.blocks.len()
+                        ),
+                    ));
+                }
+                Some(ResetSpec {
+                    blocks: r.blocks.clone(),
+                })
+            }
+            None => None,
+        };
+        let model = SldsModel::new(chain, p, dynamics, initial, emission)?.with_reset(reset)?;
         Ok(ModelFile {
             model,
             blocks: self.blocks,
@@ -494,14 +545,30 @@ pub fn file_to_bincode(file: &ModelFile) -> Result<Vec<u8>, LearnError> {
         check_blocks(b, file.model.num_regimes())?;
     }
     let dto: BinDto = ModelDto::from_model(&file.model, file.blocks.as_deref()).into();
-    let payload =
-        bincode::serde::encode_to_vec(&dto, bincode_config()).map_err(|e| LearnError::Format {
-            reason: e.to_string(),
-        })?;
+    let fmt_err = |e: bincode::error::EncodeError| LearnError::Format {
+        reason: e.to_string(),
+    };
+    let (kind, payload) = match &file.model.reset {
+        None => (
+            KIND_MODEL_FILE,
+            bincode::serde::encode_to_vec(&dto, bincode_config()).map_err(fmt_err)?,
+        ),
+        Some(r) => (
+            KIND_MODEL_FILE_RESET,
+            bincode::serde::encode_to_vec(
+                &BinResetDto {
+                    base: dto,
+                    reset_blocks: r.blocks.iter().map(|&b| b as u64).collect(),
+                },
+                bincode_config(),
+            )
+            .map_err(fmt_err)?,
+        ),
+    };
     let mut out = Vec::with_capacity(16 + payload.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&KIND_MODEL_FILE.to_le_bytes());
+    out.extend_from_slice(&kind.to_le_bytes());
     out.extend_from_slice(&payload);
     Ok(out)
 }
@@ -534,22 +601,40 @@ pub fn file_from_bincode(bytes: &[u8]) -> Result<ModelFile, LearnError> {
         });
     }
     let kind = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes"));
-    if kind != KIND_MODEL_FILE {
+    if kind != KIND_MODEL_FILE && kind != KIND_MODEL_FILE_RESET {
         return Err(LearnError::WrongKind {
-            reason: format!("kind tag {kind}, expected {KIND_MODEL_FILE} (model file)"),
+            reason: format!(
+                "kind tag {kind}, expected {KIND_MODEL_FILE} or {KIND_MODEL_FILE_RESET} (model file)"
+            ),
         });
     }
     let payload = &bytes[16..];
-    let (dto, used): (BinDto, usize) = bincode::serde::decode_from_slice(payload, bincode_config())
-        .map_err(|e| LearnError::Format {
-            reason: format!("corrupted or truncated bincode payload: {e}"),
-        })?;
+    let dec_err = |e: bincode::error::DecodeError| LearnError::Format {
+        reason: format!("corrupted or truncated bincode payload: {e}"),
+    };
+    let (dto, used) = if kind == KIND_MODEL_FILE {
+        let (dto, used): (BinDto, usize) =
+            bincode::serde::decode_from_slice(payload, bincode_config()).map_err(dec_err)?;
+        (ModelDto::from(dto), used)
+    } else {
+        let (d, used): (BinResetDto, usize) =
+            bincode::serde::decode_from_slice(payload, bincode_config()).map_err(dec_err)?;
+        let mut dto = ModelDto::from(d.base);
+        let blocks = d
+            .reset_blocks
+            .iter()
+            .map(|&b| usize::try_from(b))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|_| LearnError::field("reset.blocks", "block label overflows usize"))?;
+        dto.reset = Some(ResetDto { blocks });
+        (dto, used)
+    };
     if used != payload.len() {
         return Err(LearnError::Format {
             reason: format!("{} trailing bytes after the model", payload.len() - used),
         });
     }
-    ModelDto::from(dto).into_model_file()
+    dto.into_model_file()
 }
 
 /// The fixed point of `MarkovChain::new`'s exact renormalisation of `pi0` and
