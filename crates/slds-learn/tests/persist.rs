@@ -296,3 +296,49 @@ proptest! {
         let _ = file_from_bytes(&j);
     }
 }
+
+/// The optional switch-reset structure round-trips through JSON and bincode;
+/// files without it (all older files) load as plain models and a model without
+/// it is written byte for byte as before (bincode kind 1, no JSON field).
+#[test]
+fn reset_structure_round_trips_and_is_optional() {
+    let plain = model(31, 3, 2, 2, 1);
+    let with = plain
+        .clone()
+        .with_reset(Some(slds_infer::ResetSpec {
+            blocks: vec![0, 0, 1],
+        }))
+        .unwrap();
+    let json = to_json_string(&with).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["reset"]["blocks"], serde_json::json!([0, 0, 1]));
+    let back = from_json_str(&json).unwrap();
+    assert_eq!(back.reset, with.reset);
+    assert_eq!(dto(&back), dto(&with));
+    let bin = to_bincode(&with).unwrap();
+    assert_eq!(u32::from_le_bytes(bin[12..16].try_into().unwrap()), 2);
+    let back = from_bincode(&bin).unwrap();
+    assert_eq!(back.reset, with.reset);
+    assert_eq!(dto(&back), dto(&with));
+    // truncating the reset tail is an error, not a plain model
+    assert!(from_bincode(&bin[..bin.len() - 1]).is_err());
+    // plain: no JSON field, bincode kind 1, no reset after loading
+    let json = to_json_string(&plain).unwrap();
+    assert!(!json.contains("\"reset\""));
+    assert!(from_json_str(&json).unwrap().reset.is_none());
+    let bin = to_bincode(&plain).unwrap();
+    assert_eq!(u32::from_le_bytes(bin[12..16].try_into().unwrap()), 1);
+    assert!(from_bincode(&bin).unwrap().reset.is_none());
+    assert!(from_json_str(EXAMPLE).unwrap().reset.is_none());
+    // wrong length: a typed error naming the field
+    let bad = EXAMPLE.replace(
+        r#""comment""#,
+        r#""reset": { "blocks": [0, 1, 2] }, "comment""#,
+    );
+    match from_json_str(&bad) {
+        Err(LearnError::Field { field, .. }) => assert_eq!(field, "reset.blocks"),
+        other => panic!("{other:?}"),
+    }
+    let good = EXAMPLE.replace(r#""comment""#, r#""reset": { "blocks": [4, 7] }, "comment""#);
+    assert!(from_json_str(&good).unwrap().is_reset(0, 1));
+}
