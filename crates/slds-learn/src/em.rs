@@ -22,6 +22,22 @@
 //!   entries only, and `R_kl` as the mean of `E[e_k e_l]` (`e = y − C x − d`, new
 //!   `C, d`) over the time steps where both `k` and `l` are observed.
 //!
+//!
+//! Options, all off by default:
+//! * [`EmConfig::max_spectral_radius`]: bound the spectral radius of every
+//!   regime's companion matrix (a GEM step by constraint generation, see
+//!   [`crate::stable`]); what the bound changed is in [`IterRecord::stable`].
+//! * [`EmConfig::dynamics_prior`] (matrix-normal inverse-Wishart on
+//!   `(A_i, b_i, Q_i)`), [`EmConfig::r_prior_strength`] (inverse-Wishart on `R`),
+//!   [`EmConfig::sticky`] (sticky Dirichlet on `Z`): MAP-EM, see [`crate::prior`].
+//!   The data-dependent parts of the prior are resolved once, from the first
+//!   E-step, and held for the whole fit; [`IterRecord::log_prior`] and
+//!   [`IterRecord::log_posterior`] record the prior and the objective plus prior,
+//!   and the convergence test is on the latter.
+//!
+//! The ridge is a regulariser, not part of the log prior: with a ridge the
+//! recorded log posterior need not be monotone.
+//!
 //! A regime whose weight is at most [`EmConfig::min_weight`] keeps its previous
 //! parameters; this is recorded in [`IterRecord::kept`], not an error. A failing
 //! solve is an error naming the regime and parameter ([`LearnError::SolveFailed`]);
@@ -38,8 +54,10 @@ use slds_infer::{
     AnyEngine, Engine, EngineKind, InferError, ObjectiveKind, SldsModel, SldsPosterior,
 };
 
-use crate::mstep::{m_step, Kept};
+use crate::mstep::{accumulate, m_step, Kept};
 use crate::persist::{load_model, save_model};
+use crate::prior::{log_prior, resolve, DynamicsPrior, ResolvedPrior};
+use crate::stable::{StableOptions, StableReport};
 use crate::LearnError;
 
 /// Parameter groups held fixed by EM (`true` = not re-estimated).
@@ -108,6 +126,23 @@ pub struct EmConfig {
     /// Save the model after every iteration (atomically) to this path, in the
     /// format given by its extension (see [`crate::persist::save_model`]).
     pub checkpoint: Option<PathBuf>,
+    // ---- issue 13: stable dynamics and priors (all off by default) ----
+    /// Bound `ρ_max > 0` on the spectral radius of each regime's companion
+    /// matrix (default `None` = unconstrained); see [`crate::stable`].
+    #[serde(default)]
+    pub max_spectral_radius: Option<f64>,
+    /// Matrix-normal inverse-Wishart prior on `(A_i, b_i, Q_i)` (default none);
+    /// see [`crate::prior`].
+    #[serde(default)]
+    pub dynamics_prior: Option<DynamicsPrior>,
+    /// `ν_R ≥ 0`: strength of the inverse-Wishart prior on `R`, centred on the
+    /// initial model's `R` (default 0 = none).
+    #[serde(default)]
+    pub r_prior_strength: f64,
+    /// `κ ≥ 0`: sticky pseudo-count added to the diagonal of `Z`'s expected
+    /// transition counts (default 0).
+    #[serde(default)]
+    pub sticky: f64,
 }
 
 impl EmConfig {
@@ -127,6 +162,10 @@ impl EmConfig {
             min_weight: 1e-6,
             progress: Progress::Auto,
             checkpoint: None,
+            max_spectral_radius: None,
+            dynamics_prior: None,
+            r_prior_strength: 0.0,
+            sticky: 0.0,
         }
     }
 
@@ -201,6 +240,26 @@ impl EmConfig {
         self.engine = engine;
         self
     }
+    /// Bound the spectral radius of every regime's companion matrix.
+    pub fn max_spectral_radius(mut self, radius: f64) -> Self {
+        self.max_spectral_radius = Some(radius);
+        self
+    }
+    /// Set the matrix-normal inverse-Wishart prior on the dynamics.
+    pub fn dynamics_prior(mut self, prior: DynamicsPrior) -> Self {
+        self.dynamics_prior = Some(prior);
+        self
+    }
+    /// Set the strength of the inverse-Wishart prior on `R`.
+    pub fn r_prior_strength(mut self, strength: f64) -> Self {
+        self.r_prior_strength = strength;
+        self
+    }
+    /// Set the sticky pseudo-count of `Z`'s diagonal.
+    pub fn sticky(mut self, kappa: f64) -> Self {
+        self.sticky = kappa;
+        self
+    }
 
     /// Validate.
     pub fn check(self) -> Result<EmConfigChecked, LearnError> {
@@ -220,6 +279,8 @@ impl EmConfig {
             ("dirichlet_alpha", self.dirichlet_alpha),
             ("pi0_alpha", self.pi0_alpha),
             ("min_weight", self.min_weight),
+            ("r_prior_strength", self.r_prior_strength),
+            ("sticky", self.sticky),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(LearnError::config(
@@ -227,6 +288,12 @@ impl EmConfig {
                     format!("must be finite and >= 0, got {v}"),
                 ));
             }
+        }
+        if let Some(r) = self.max_spectral_radius {
+            StableOptions::new(r).check()?;
+        }
+        if let Some(p) = &self.dynamics_prior {
+            p.check()?;
         }
         Ok(EmConfigChecked(self))
     }
@@ -259,6 +326,16 @@ pub struct IterRecord {
     pub seconds: f64,
     /// Regimes whose parameters M-step `iteration` kept for lack of weight.
     pub kept: Vec<Kept>,
+    /// `log p(θ)` of the evaluated model under the fit's priors, up to a
+    /// constant (0 without priors); see [`crate::prior`].
+    #[serde(default)]
+    pub log_prior: f64,
+    /// `objective + log_prior`: the quantity MAP-EM increases.
+    #[serde(default)]
+    pub log_posterior: f64,
+    /// Regimes whose dynamics M-step `iteration`'s spectral-radius bound changed.
+    #[serde(default)]
+    pub stable: Vec<StableReport>,
 }
 
 /// The outcome of [`fit`].
@@ -272,6 +349,8 @@ pub struct FitResult {
     pub converged: bool,
     /// Number of M-steps performed.
     pub iterations: usize,
+    /// The priors of the fit, resolved from the first E-step.
+    pub prior: ResolvedPrior,
 }
 
 impl FitResult {
@@ -376,13 +455,25 @@ pub fn fit(
     let mut trace: Vec<IterRecord> = Vec::new();
     let mut iterations = 0;
     let mut converged = false;
-    let mut pending: Option<(f64, Vec<Kept>, Instant)> = None;
+    let mut pending: Option<(crate::mstep::MStepInfo, Instant)> = None;
+    let mut prior: Option<ResolvedPrior> = None;
     loop {
-        let started = pending.as_ref().map_or_else(Instant::now, |p| p.2);
+        let started = pending.as_ref().map_or_else(Instant::now, |p| p.1);
         let (posts, obj, kind) = e_step(&c.engine, &model, sequences, iterations)?;
-        let (param_change, kept) = pending.take().map_or((0.0, Vec::new()), |p| (p.0, p.1));
+        let (param_change, kept, stable) =
+            pending.take().map_or((0.0, Vec::new(), Vec::new()), |p| {
+                (p.0.change, p.0.kept, p.0.stable)
+            });
+        if prior.is_none() {
+            prior = Some(resolve(c, &model, &accumulate(&model, &posts)?)?);
+        }
+        let Some(pr) = prior.as_ref() else {
+            unreachable!("resolved above")
+        };
+        let lp = log_prior(pr, &model);
+        let total = obj + lp;
         if let Some(prev) = trace.last() {
-            if (obj - prev.objective).abs() <= c.tol * prev.objective.abs().max(1.0) {
+            if (total - prev.log_posterior).abs() <= c.tol * prev.log_posterior.abs().max(1.0) {
                 converged = true;
             }
         }
@@ -393,13 +484,16 @@ pub fn fit(
             param_change,
             seconds: started.elapsed().as_secs_f64(),
             kept,
+            log_prior: lp,
+            log_posterior: total,
+            stable,
         });
         pb.set_message(format!("{} {:.6e}", kind_name(kind), obj));
         if converged || iterations >= c.max_iter {
             break;
         }
         let t0 = Instant::now();
-        let (new, change, kept) = m_step(&model, sequences, &posts, cfg)?;
+        let (new, info) = m_step(&model, sequences, &posts, cfg, pr)?;
         drop(posts);
         model = new;
         iterations += 1;
@@ -407,7 +501,7 @@ pub fn fit(
             save_model(path, &model)?;
         }
         pb.inc(1);
-        pending = Some((change, kept, t0));
+        pending = Some((info, t0));
     }
     pb.finish_and_clear();
     Ok(FitResult {
@@ -415,6 +509,7 @@ pub fn fit(
         trace,
         converged,
         iterations,
+        prior: prior.unwrap_or_default(),
     })
 }
 
@@ -431,10 +526,18 @@ pub struct EmStep {
     pub param_change: f64,
     /// Regimes whose parameters were kept for lack of weight.
     pub kept: Vec<Kept>,
+    /// `log p(θ)` of the model before the M-step (under the prior resolved
+    /// from this call's E-step).
+    pub log_prior: f64,
+    /// Regimes whose dynamics the spectral-radius bound changed.
+    pub stable: Vec<StableReport>,
 }
 
 /// One EM iteration (parallel E-step on every sequence, then the M-step), without
-/// convergence logic, progress or checkpoints. [`fit`] is a loop over this.
+/// convergence logic, progress or checkpoints. [`fit`] is a loop over this,
+/// except that `fit` resolves the data-dependent parts of the priors once, from
+/// its first E-step, while `em_iteration` resolves them from this call's E-step
+/// (use `fit` for a monotone sequence of MAP steps).
 pub fn em_iteration(
     model: &SldsModel,
     sequences: &[ArrayView2<f64>],
@@ -442,13 +545,17 @@ pub fn em_iteration(
 ) -> Result<EmStep, LearnError> {
     check_inputs(model, sequences, cfg)?;
     let (posts, objective, objective_kind) = e_step(&cfg.inner().engine, model, sequences, 1)?;
-    let (model, param_change, kept) = m_step(model, sequences, &posts, cfg)?;
+    let prior = resolve(cfg.inner(), model, &accumulate(model, &posts)?)?;
+    let lp = log_prior(&prior, model);
+    let (model, info) = m_step(model, sequences, &posts, cfg, &prior)?;
     Ok(EmStep {
         model,
         objective,
         objective_kind,
-        param_change,
-        kept,
+        param_change: info.change,
+        kept: info.kept,
+        log_prior: lp,
+        stable: info.stable,
     })
 }
 

@@ -8,6 +8,12 @@
 //!   checkpoints), the driver [`fit`] and [`resume`];
 //! * [`init`]: [`init_from_hmm`] (Gaussian-output HMM → Viterbi labels → least
 //!   squares per regime) and seeded parallel restarts [`fit_with_restarts`];
+//! * [`stable`]: the spectral-radius bound on the dynamics (constraint
+//!   generation, [`EmConfig::max_spectral_radius`]);
+//! * [`prior`]: conjugate priors for MAP-EM (matrix-normal inverse-Wishart on
+//!   the dynamics, inverse-Wishart on `R`, sticky Dirichlet on `Z`);
+//! * [`diagnostics`]: spectral radii and covariance eigenvalues of a model
+//!   ([`ModelDiagnostics`]);
 //! * [`persist`]: model files in the shared JSON schema and in bincode with a
 //!   header ([`save_model`], [`load_model`], …).
 //!
@@ -38,13 +44,17 @@
 // Index loops mirror the matrix formulas; `!(w > x)` is deliberate (NaN counts as too small).
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod diagnostics;
 pub mod em;
 mod error;
 pub mod init;
 mod linalg;
 mod mstep;
 pub mod persist;
+pub mod prior;
+pub mod stable;
 
+pub use diagnostics::{ModelDiagnostics, RegimeDiagnostics};
 pub use em::{
     em_iteration, fit, resume, EmConfig, EmConfigChecked, EmStep, FitResult, FixedParams,
     IterRecord, Progress,
@@ -53,3 +63,5 @@ pub use error::LearnError;
 pub use init::{fit_with_restarts, init_from_hmm, InitConfig, InitReport, RestartResult};
 pub use mstep::{Kept, KeptParam};
 pub use persist::{load_model, save_model, Block, ModelFile};
+pub use prior::{DynamicsPrior, PriorMean, QPriorScale, ResolvedPrior};
+pub use stable::{StableHow, StableOptions, StableReport};

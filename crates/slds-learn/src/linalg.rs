@@ -1,5 +1,6 @@
 //! Small dense helpers on row-major slices: SPD solves by Cholesky, and a
-//! symmetric eigenvalue floor (cyclic Jacobi). No explicit inverses.
+//! symmetric eigenvalue floor (LAPACK's symmetric eigensolver through
+//! ndarray-linalg). No explicit inverses.
 
 use slds_gauss::dense::{cholesky_slice, solve_lower_slice, solve_lower_t_slice, symmetrise_slice};
 
@@ -26,69 +27,33 @@ pub(crate) fn solve_right_spd(g: &[f64], r: usize, h: &[f64], k: usize) -> Resul
     Ok(f)
 }
 
-/// Eigen-decomposition of a symmetric `n × n` matrix by cyclic Jacobi rotations:
-/// returns `(eigenvalues, eigenvectors as columns of a row-major n × n matrix)`.
-pub(crate) fn sym_eig(a: &[f64], n: usize) -> (Vec<f64>, Vec<f64>) {
+/// Eigen-decomposition of a symmetric `n × n` matrix by LAPACK (`dsyevd` through
+/// ndarray-linalg's `Eigh`, lower triangle): returns `(eigenvalues ascending,
+/// eigenvectors as columns of a row-major n × n matrix)`, or `None` when LAPACK
+/// fails (non-finite input).
+pub(crate) fn sym_eig(a: &[f64], n: usize) -> Option<(Vec<f64>, Vec<f64>)> {
+    use ndarray_linalg::{Eigh, UPLO};
     let mut m = a[..n * n].to_vec();
     symmetrise_slice(&mut m, n);
-    let mut v = vec![0.0; n * n];
-    for i in 0..n {
-        v[i * n + i] = 1.0;
+    let m = ndarray::Array2::from_shape_vec((n, n), m).ok()?;
+    let (vals, vecs) = m.eigh(UPLO::Lower).ok()?;
+    if !vals.iter().chain(vecs.iter()).all(|v| v.is_finite()) {
+        return None;
     }
-    let scale: f64 = m.iter().map(|x| x * x).sum::<f64>().sqrt();
-    for _sweep in 0..100 {
-        let off: f64 = (0..n)
-            .flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
-            .map(|(i, j)| m[i * n + j] * m[i * n + j])
-            .sum::<f64>()
-            .sqrt();
-        if off <= 1e-15 * scale || off == 0.0 {
-            break;
-        }
-        for p in 0..n {
-            for q in p + 1..n {
-                let apq = m[p * n + q];
-                if apq == 0.0 {
-                    continue;
-                }
-                let app = m[p * n + p];
-                let aqq = m[q * n + q];
-                let theta = (aqq - app) / (2.0 * apq);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let t = if theta == 0.0 { 1.0 } else { t };
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                for k in 0..n {
-                    let mkp = m[k * n + p];
-                    let mkq = m[k * n + q];
-                    m[k * n + p] = c * mkp - s * mkq;
-                    m[k * n + q] = s * mkp + c * mkq;
-                }
-                for k in 0..n {
-                    let mpk = m[p * n + k];
-                    let mqk = m[q * n + k];
-                    m[p * n + k] = c * mpk - s * mqk;
-                    m[q * n + k] = s * mpk + c * mqk;
-                }
-                for k in 0..n {
-                    let vkp = v[k * n + p];
-                    let vkq = v[k * n + q];
-                    v[k * n + p] = c * vkp - s * vkq;
-                    v[k * n + q] = s * vkp + c * vkq;
-                }
-            }
-        }
-    }
-    ((0..n).map(|i| m[i * n + i]).collect(), v)
+    Some((vals.to_vec(), vecs.iter().copied().collect()))
 }
 
 /// Symmetrise `a` in place and raise its eigenvalues to at least `floor`.
 /// The matrix is left untouched (bit for bit, after symmetrisation) when its
 /// Cholesky factorisation succeeds and every eigenvalue is already `≥ floor`.
-/// Returns the smallest eigenvalue after flooring (an estimate when untouched).
+/// Returns the smallest eigenvalue after flooring (an estimate when untouched),
+/// or NaN (leaving `a` symmetrised) when the eigen-decomposition fails on
+/// non-finite input.
 pub(crate) fn eig_floor(a: &mut [f64], n: usize, floor: f64) -> f64 {
     symmetrise_slice(a, n);
-    let (vals, vecs) = sym_eig(a, n);
+    let Some((vals, vecs)) = sym_eig(a, n) else {
+        return f64::NAN;
+    };
     let min = vals.iter().copied().fold(f64::INFINITY, f64::min);
     if min >= floor && floor >= 0.0 {
         let mut l = vec![0.0; n * n];
@@ -124,9 +89,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn jacobi_reconstructs() {
+    fn sym_eig_reconstructs() {
         let a = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 1.0];
-        let (vals, v) = sym_eig(&a, 3);
+        let (vals, v) = sym_eig(&a, 3).unwrap();
         for i in 0..3 {
             for j in 0..3 {
                 let s: f64 = (0..3).map(|k| v[i * 3 + k] * vals[k] * v[j * 3 + k]).sum();
@@ -137,6 +102,14 @@ mod tests {
         let m = eig_floor(&mut b, 2, 0.1);
         assert_eq!(m, 0.1);
         assert!((b[3] - 0.1).abs() < 1e-15 && b[1].abs() < 1e-15);
+        // already above the floor: untouched bit for bit
+        let mut c = a;
+        let m = eig_floor(&mut c, 3, 1e-3);
+        assert_eq!(c, a);
+        assert!((m - vals[0]).abs() < 1e-14);
+        // non-finite input: NaN, no panic
+        let mut d = [f64::NAN, 0.0, 0.0, 1.0];
+        assert!(eig_floor(&mut d, 2, 0.1).is_nan());
     }
 
     #[test]

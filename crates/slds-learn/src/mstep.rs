@@ -7,6 +7,8 @@ use slds_markov::MarkovChain;
 
 use crate::em::EmConfigChecked;
 use crate::linalg::{eig_floor, is_pd, solve_right_spd};
+use crate::prior::ResolvedPrior;
+use crate::stable::{constrain, StableOptions, StableReport};
 use crate::LearnError;
 
 /// Which parameter group of a regime the M-step left unchanged for lack of weight.
@@ -64,14 +66,25 @@ fn adiff<D: ndarray::Dimension>(a: &ndarray::Array<f64, D>, b: &ndarray::Array<f
         .fold(0.0, f64::max)
 }
 
-/// One M-step. Returns the new model, the maximum absolute parameter change and
-/// the regimes whose parameters were kept.
+/// What one M-step did besides the new model.
+pub(crate) struct MStepInfo {
+    /// Largest absolute parameter change.
+    pub change: f64,
+    /// Regimes whose parameters were kept.
+    pub kept: Vec<Kept>,
+    /// Regimes whose dynamics the spectral-radius bound changed.
+    pub stable: Vec<StableReport>,
+}
+
+/// One M-step (maximising the expected complete-data log-likelihood plus the
+/// log prior `prior`, see `crate::prior`). Returns the new model and an [`MStepInfo`].
 pub(crate) fn m_step(
     model: &SldsModel,
     sequences: &[ArrayView2<f64>],
     posts: &[SldsPosterior],
     cfg: &EmConfigChecked,
-) -> Result<(SldsModel, f64, Vec<Kept>), LearnError> {
+    prior: &ResolvedPrior,
+) -> Result<(SldsModel, MStepInfo), LearnError> {
     let c = cfg.inner();
     let fixed = c.fixed;
     let (s, n, pdim) = (model.num_regimes(), model.state_dim(), model.stacked_dim());
@@ -83,6 +96,9 @@ pub(crate) fn m_step(
     let learn_a = !fixed.a;
     let learn_b = !fixed.b && c.learn_bias;
     let k1 = pdim + 1;
+    let stable_opts = c.max_spectral_radius.map(StableOptions::new);
+    let mut stable_reports = Vec::new();
+    let dprior = prior.dynamics.as_ref();
 
     // ---- dynamics -------------------------------------------------------
     if learn_a || learn_b || !fixed.q {
@@ -102,6 +118,21 @@ pub(crate) fn m_step(
                 .iter()
                 .copied()
                 .collect(); // k1 × k1
+                            // With a dynamics prior: G' = G + M0 K0, H' = H + K0 (K0 diagonal); else G, H.
+            let (gp, hp, k0_bias) = match dprior {
+                None => (g.clone(), h.clone(), 0.0),
+                Some(dp) => {
+                    let mut gp = g.clone();
+                    let mut hp = h.clone();
+                    for q in 0..k1 {
+                        hp[q * k1 + q] += dp.k0[q];
+                        for r in 0..n {
+                            gp[r * k1 + q] += dp.m0[[r, q]] * dp.k0[q];
+                        }
+                    }
+                    (gp, hp, dp.k0[pdim])
+                }
+            };
             let sxx: Vec<f64> = st.s_xx.index_axis(Axis(0), i).iter().copied().collect(); // n × n
             let old = &model.dynamics[i];
             // F = [A b], n × k1
@@ -112,29 +143,32 @@ pub(crate) fn m_step(
                 }
                 f[r * k1 + pdim] = old.b[r];
             }
+            // The matrix of the quadratic cost of the free columns (for the stability bound).
+            let mut h_free: Option<(Vec<f64>, usize)> = None;
             if learn_a && learn_b {
-                let mut hr = h.clone();
+                let mut hr = hp.clone();
                 for q in 0..pdim {
                     hr[q * k1 + q] += c.ridge;
                 }
-                f = solve_right_spd(&g, n, &hr, k1).map_err(|pivot| LearnError::SolveFailed {
+                f = solve_right_spd(&gp, n, &hr, k1).map_err(|pivot| LearnError::SolveFailed {
                     regime: i,
                     param: "a, b".into(),
                     pivot,
                 })?;
+                h_free = Some((hr, k1));
             } else if learn_a {
-                // A = (G_xz − b m_zᵀ) (H_zz + λI)⁻¹ with b fixed.
+                // A = (G'_xz − b m_zᵀ) (H'_zz + λI)⁻¹ with b fixed.
                 let mut hz = vec![0.0; pdim * pdim];
                 for a in 0..pdim {
                     for b in 0..pdim {
-                        hz[a * pdim + b] = h[a * k1 + b];
+                        hz[a * pdim + b] = hp[a * k1 + b];
                     }
                     hz[a * pdim + a] += c.ridge;
                 }
                 let mut rhs = vec![0.0; n * pdim];
                 for r in 0..n {
                     for q in 0..pdim {
-                        rhs[r * pdim + q] = g[r * k1 + q] - old.b[r] * h[pdim * k1 + q];
+                        rhs[r * pdim + q] = gp[r * k1 + q] - old.b[r] * hp[pdim * k1 + q];
                     }
                 }
                 let a = solve_right_spd(&rhs, n, &hz, pdim).map_err(|pivot| {
@@ -147,14 +181,53 @@ pub(crate) fn m_step(
                 for r in 0..n {
                     f[r * k1..r * k1 + pdim].copy_from_slice(&a[r * pdim..(r + 1) * pdim]);
                 }
+                h_free = Some((hz, pdim));
             } else if learn_b {
-                // b = (Σ w E[x] − A Σ w E[z_{t-1}]) / W with A fixed.
+                // b = (Σ w E[x] + M0_b K0_b − A Σ w E[z_{t-1}]) / (W + K0_b) with A fixed.
                 for r in 0..n {
-                    let mut v = g[r * k1 + pdim];
+                    let mut v = gp[r * k1 + pdim];
                     for q in 0..pdim {
-                        v -= f[r * k1 + q] * h[q * k1 + pdim];
+                        v -= f[r * k1 + q] * hp[q * k1 + pdim];
                     }
-                    f[r * k1 + pdim] = v / w;
+                    f[r * k1 + pdim] = v / (w + k0_bias);
+                }
+            }
+            // Spectral-radius bound (a GEM step at the previous Q_i, see `crate::stable`).
+            if let (Some(opts), Some((hf, kf))) = (&stable_opts, &h_free) {
+                let kf = *kf;
+                let take = |src: &dyn Fn(usize, usize) -> f64| {
+                    Array2::from_shape_fn((n, kf), |(r, q)| src(r, q))
+                };
+                let f_star = take(&|r, q| f[r * k1 + q]);
+                let prev = take(&|r, q| {
+                    if q < pdim {
+                        old.a[[r, q]]
+                    } else {
+                        old.b[r]
+                    }
+                });
+                let hm = mat_of(hf, kf, kf);
+                let (fc, mut rep) =
+                    constrain(&f_star, &hm, &old.q, model.order(), Some(&prev), opts).map_err(
+                        |e| match e {
+                            LearnError::SolveFailed { param, pivot, .. } => {
+                                LearnError::SolveFailed {
+                                    regime: i,
+                                    param,
+                                    pivot,
+                                }
+                            }
+                            other => other,
+                        },
+                    )?;
+                if rep.how != crate::stable::StableHow::Unconstrained {
+                    for r in 0..n {
+                        for q in 0..kf {
+                            f[r * k1 + q] = fc[[r, q]];
+                        }
+                    }
+                    rep.regime = i;
+                    stable_reports.push(rep);
                 }
             }
             let dy = &mut new.dynamics[i];
@@ -176,8 +249,29 @@ pub(crate) fn m_step(
                             v += -f[a * k1 + k] * g[b * k1 + k] - g[a * k1 + k] * f[b * k1 + k]
                                 + fh[a * k1 + k] * f[b * k1 + k];
                         }
-                        q[a * n + b] = v / w;
+                        q[a * n + b] = v;
                     }
+                }
+                // Prior: + (F − M0) K0 (F − M0)ᵀ + Ψ0, over W + k + ν' (crate::prior).
+                let denom = match dprior {
+                    None => w,
+                    Some(dp) => {
+                        for a in 0..n {
+                            for b in 0..n {
+                                let mut v = dp.psi0[[a, b]];
+                                for k in 0..k1 {
+                                    v += (f[a * k1 + k] - dp.m0[[a, k]])
+                                        * dp.k0[k]
+                                        * (f[b * k1 + k] - dp.m0[[b, k]]);
+                                }
+                                q[a * n + b] += v;
+                            }
+                        }
+                        w + dp.q_count(n)
+                    }
+                };
+                for v in q.iter_mut() {
+                    *v /= denom;
                 }
                 let min = eig_floor(&mut q, n, c.cov_floor);
                 if !is_pd(&q, n) {
@@ -204,7 +298,14 @@ pub(crate) fn m_step(
         if !fixed.z {
             for j in 0..s {
                 let row: Vec<f64> = (0..s)
-                    .map(|i| tot.transitions[[j, i]] + c.dirichlet_alpha)
+                    .map(|i| {
+                        let v = tot.transitions[[j, i]] + c.dirichlet_alpha;
+                        if i == j && prior.sticky > 0.0 {
+                            v + prior.sticky
+                        } else {
+                            v
+                        }
+                    })
                     .collect();
                 let sum: f64 = row.iter().sum();
                 if !(sum > c.min_weight) {
@@ -413,10 +514,13 @@ pub(crate) fn m_step(
             let mut r = vec![0.0; m * m];
             for k in 0..m {
                 for l in 0..m {
-                    r[k * m + l] = if cnt[k * m + l] > 0.0 {
-                        acc[k * m + l] / cnt[k * m + l]
-                    } else {
-                        old_r[[k, l]]
+                    r[k * m + l] = match &prior.r {
+                        // IW mode: (Σ E[e eᵀ] + Ψ_R) / (n_kl + ν_R + M + 1) (crate::prior).
+                        Some((nu, psi)) => {
+                            (acc[k * m + l] + psi[[k, l]]) / (cnt[k * m + l] + nu + m as f64 + 1.0)
+                        }
+                        None if cnt[k * m + l] > 0.0 => acc[k * m + l] / cnt[k * m + l],
+                        None => old_r[[k, l]],
                     };
                 }
             }
@@ -436,5 +540,12 @@ pub(crate) fn m_step(
             .max(adiff(&em.r, &old_r));
     }
     new.validate()?;
-    Ok((new, change, kept))
+    Ok((
+        new,
+        MStepInfo {
+            change,
+            kept,
+            stable: stable_reports,
+        },
+    ))
 }
