@@ -76,9 +76,24 @@
 //! feasible part). So the cost is never above the previous model's when that
 //! one was feasible: the GEM property. When `F*` already satisfies the bound it
 //! is returned unchanged, bit for bit.
+//!
+//! # Refinement
+//!
+//! The linearisation of `|λ|` is not an outer approximation of the (non-convex)
+//! feasible set: the first feasible constraint-generation iterate can be well
+//! inside the bound (e.g. `|λ| = √(−a₂)` for a complex pair of a scalar AR(2)
+//! is concave, so its tangent is conservative). The best feasible point `F_b`
+//! is therefore refined by a sequential QP: linearise the eigenvalues with
+//! `|λ| ≥ 0.9 ρ_max` at `F_b` (target `ρ_max − margin`), solve the QP, and take
+//! the cheapest of `retract(F_b + t (F_qp − F_b))` over `t = 1, ½, …, 2⁻¹⁰`,
+//! where `retract` applies the eigenvalue scaling above (to `ρ_max − margin`)
+//! when the radius exceeds `ρ_max − margin`; repeat while the cost falls by
+//! more than `1e-12` relative (at most `max_iter` rounds). Every accepted point
+//! is feasible and cheaper than the previous best, so the safeguard's
+//! guarantees are kept.
 
 use ndarray::{s, Array2, ArrayView2};
-use ndarray_linalg::{c64, Eig};
+use ndarray_linalg::{c64, Eig, EigVals};
 use serde::{Deserialize, Serialize};
 
 use crate::linalg::solve_right_spd;
@@ -141,6 +156,8 @@ pub enum StableHow {
     Scaled,
     /// A point of the safeguarding line search.
     LineSearch,
+    /// A point of the refinement (sequential QP with the radial retraction).
+    Refined,
 }
 
 /// The outcome of [`constrain`] (also recorded per regime in the EM trace).
@@ -158,6 +175,8 @@ pub struct StableReport {
     pub iterations: usize,
     /// Number of linear constraints generated.
     pub constraints: usize,
+    /// Accepted rounds of the refinement (sequential QP with retraction).
+    pub refinements: usize,
     /// Which point was returned.
     pub how: StableHow,
 }
@@ -184,8 +203,8 @@ pub fn companion_eigenvalues(a: ArrayView2<f64>) -> Result<Vec<c64>, LearnError>
     if !a.iter().all(|v| v.is_finite()) {
         return Err(LearnError::data("dynamics matrix has a non-finite entry"));
     }
-    let (vals, _) = companion(a)
-        .eig()
+    let vals = companion(a)
+        .eigvals()
         .map_err(|e| LearnError::data(format!("eigen-decomposition failed: {e}")))?;
     Ok(vals.to_vec())
 }
@@ -232,6 +251,47 @@ impl Problem<'_> {
 
     fn radius(&self, f: &Array2<f64>) -> Result<f64, LearnError> {
         spectral_radius(f.slice(s![.., ..self.pd]))
+    }
+
+    /// The radial retraction: if `ρ(f) > target`, scale the lags `A_l ← c^l A_l`
+    /// (every companion eigenvalue times `c = target/ρ(f)`) and re-optimise the
+    /// bias given `A` (`D H e_b = 0`, i.e. `d_b = −D_A H_Ab / H_bb`). `None` if no
+    /// point within `max_radius` came out (rounding; 60 tries with `c` shrunk).
+    fn retract(
+        &self,
+        f: &Array2<f64>,
+        target: f64,
+        max_radius: f64,
+    ) -> Result<Option<Array2<f64>>, LearnError> {
+        let (n, pd) = (self.n, self.pd);
+        let rho = self.radius(f)?;
+        if rho <= target {
+            return Ok(Some(f.clone()));
+        }
+        let mut c = target / rho;
+        for _ in 0..60 {
+            let mut g = f.clone();
+            for l in 0..pd / n {
+                let cl = c.powi(l as i32 + 1);
+                g.slice_mut(s![.., l * n..(l + 1) * n])
+                    .mapv_inplace(|v| v * cl);
+            }
+            if self.k == pd + 1 {
+                let d = &g - self.f_star;
+                for r in 0..n {
+                    let mut v = 0.0;
+                    for col in 0..pd {
+                        v += d[[r, col]] * self.h[[col, pd]];
+                    }
+                    g[[r, pd]] = self.f_star[[r, pd]] - v / self.h[[pd, pd]];
+                }
+            }
+            if self.radius(&g)? <= max_radius {
+                return Ok(Some(g));
+            }
+            c *= 1.0 - 1e-9;
+        }
+        Ok(None)
     }
 
     /// `X H⁻¹` for `X: N × k`.
@@ -451,6 +511,7 @@ pub fn constrain(
         cost: 0.0,
         iterations: 0,
         constraints: 0,
+        refinements: 0,
         how: StableHow::Unconstrained,
     };
     if rho_star <= opts.max_radius {
@@ -476,33 +537,9 @@ pub fn constrain(
             offer(&mut best, pb.cost(p), p.clone(), StableHow::Previous);
         }
     }
-    // The scaled solution: every eigenvalue times c.
-    {
-        let mut c = target / rho_star;
-        for _ in 0..60 {
-            let mut f = f_star.clone();
-            for l in 0..n_lags {
-                let cl = c.powi(l as i32 + 1);
-                f.slice_mut(s![.., l * n..(l + 1) * n])
-                    .mapv_inplace(|v| v * cl);
-            }
-            if k == pd + 1 {
-                // bias given A: D H e_b = 0  ⇒  d_b = −D_A H_Ab / H_bb
-                let d = &f - f_star;
-                for r in 0..n {
-                    let mut v = 0.0;
-                    for col in 0..pd {
-                        v += d[[r, col]] * h[[col, pd]];
-                    }
-                    f[[r, pd]] = f_star[[r, pd]] - v / h[[pd, pd]];
-                }
-            }
-            if pb.radius(&f)? <= opts.max_radius {
-                offer(&mut best, pb.cost(&f), f, StableHow::Scaled);
-                break;
-            }
-            c *= 0.999;
-        }
+    // The scaled solution: every eigenvalue times c = target/ρ(F*).
+    if let Some(f) = pb.retract(f_star, target, opts.max_radius)? {
+        offer(&mut best, pb.cost(&f), f, StableHow::Scaled);
     }
 
     // Constraint generation.
@@ -562,6 +599,37 @@ pub fn constrain(
                     offer(&mut best, pb.cost(&f), f, StableHow::LineSearch);
                 }
             }
+        }
+    }
+
+    // Refinement (sequential QP with the radial retraction, see the module docs).
+    for _ in 0..opts.max_iter {
+        let Some((cb, fb, _)) = best.clone() else {
+            break;
+        };
+        let lin = pb.linearise(&fb, target, 0.9 * opts.max_radius)?;
+        let cons: Vec<Constraint> = lin.into_iter().map(|(_, c)| c).collect();
+        let Some(fq) = pb.solve_qp(&cons) else {
+            break;
+        };
+        let delta = &fq - &fb;
+        let mut round_best: Option<(f64, Array2<f64>)> = None;
+        let mut t = 1.0;
+        for _ in 0..11 {
+            if let Some(g) = pb.retract(&(&fb + &(&delta * t)), target, opts.max_radius)? {
+                let cg = pb.cost(&g);
+                if round_best.as_ref().is_none_or(|b| cg < b.0) {
+                    round_best = Some((cg, g));
+                }
+            }
+            t *= 0.5;
+        }
+        match round_best {
+            Some((cg, g)) if cg < cb * (1.0 - 1e-12) => {
+                report.refinements += 1;
+                offer(&mut best, cg, g, StableHow::Refined);
+            }
+            _ => break,
         }
     }
 
