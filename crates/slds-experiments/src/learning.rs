@@ -5,6 +5,7 @@ use anyhow::{anyhow, Result};
 use ndarray::ArrayView2;
 use serde::Serialize;
 use slds_infer::{AnyEngine, EmissionSpec, SldsModel};
+use slds_learn::prior::{DynamicsPrior, PriorMean};
 use slds_learn::{em_iteration, EmConfig, EmConfigChecked, FitResult, IterRecord, Progress};
 
 /// Eigenvalue floor on `Q_i` and `R` in standardised units (a standard
@@ -47,16 +48,58 @@ impl Variant {
     }
 }
 
+/// Bound on every regime's spectral radius in the `stable` variants.
+pub const MAX_SPECTRAL_RADIUS: f64 = 0.99;
+
+/// Strengths of the priors in the `prior` variants.
+#[derive(Clone, Copy, Debug, Serialize, PartialEq)]
+pub struct PriorStrengths {
+    /// Pseudo-frames of the matrix-normal prior on `[A_i b_i]` (pooled mean).
+    pub dynamics: f64,
+    /// Pseudo-frames of the inverse-Wishart prior on `Q_i`.
+    pub q: f64,
+    /// Pseudo-frames of the inverse-Wishart prior on `R`.
+    pub r: f64,
+    /// Sticky self-transition pseudo-count.
+    pub sticky: f64,
+}
+
+impl Default for PriorStrengths {
+    fn default() -> Self {
+        PriorStrengths {
+            dynamics: 1.0,
+            q: 1.0,
+            r: 1.0,
+            sticky: 0.0,
+        }
+    }
+}
+
 /// The EM options of one fit of the pipeline.
-pub fn em_config(engine: AnyEngine, key: LearnKey, max_iter: usize) -> Result<EmConfigChecked> {
-    let cfg = EmConfig::paper(engine)
+pub fn em_config(
+    engine: AnyEngine,
+    key: LearnKey,
+    max_iter: usize,
+    prior: &PriorStrengths,
+) -> Result<EmConfigChecked> {
+    let mut cfg = EmConfig::paper(engine)
         .learn_bias(true)
         .cov_floor(COV_FLOOR)
         .dirichlet_alpha(DIRICHLET_ALPHA)
         .max_iter(max_iter)
         .tol(1e-5)
         .progress(Progress::Never);
-    let _ = key;
+    if key.stable {
+        cfg = cfg.max_spectral_radius(MAX_SPECTRAL_RADIUS);
+    }
+    if key.prior {
+        let mut dp = DynamicsPrior::new(prior.dynamics, PriorMean::Pooled);
+        dp.q_strength = prior.q;
+        cfg = cfg
+            .dynamics_prior(dp)
+            .r_prior_strength(prior.r)
+            .sticky(prior.sticky);
+    }
     cfg.check().map_err(|e| anyhow!("EM config: {e}"))
 }
 
@@ -104,7 +147,10 @@ pub fn fit_tied_r(
                 objective_kind: step.objective_kind,
                 param_change: 0.0,
                 seconds: 0.0,
-                kept: Vec::new(),
+                kept: step.kept,
+                log_prior: step.log_prior,
+                log_posterior: step.objective + step.log_prior,
+                stable: step.stable,
             });
             next.push(step.model);
         }
@@ -129,6 +175,7 @@ pub fn fit_tied_r(
             trace,
             converged,
             iterations,
+            prior: Default::default(),
         })
         .collect())
 }

@@ -48,6 +48,15 @@ enum Cmd {
         /// After the run, check the report and results files.
         #[arg(long)]
         verify: bool,
+        /// Only these E-step engines (comma separated; default viterbi,gpb2,variational).
+        #[arg(long, value_delimiter = ',')]
+        engines: Option<Vec<String>>,
+        /// Only these numbers of switching states per class (comma separated).
+        #[arg(long, value_delimiter = ',')]
+        states: Option<Vec<usize>>,
+        /// Only these ablation variants (comma separated names, e.g. baseline,all).
+        #[arg(long, value_delimiter = ',')]
+        variants: Option<Vec<String>>,
     },
     /// The tracking experiment alone.
     Track {
@@ -150,6 +159,9 @@ fn main() -> Result<()> {
             seed,
             quick,
             verify,
+            engines,
+            states,
+            variants,
         } => {
             let args = paper::PaperArgs {
                 data: source(data, synthetic),
@@ -157,6 +169,9 @@ fn main() -> Result<()> {
                 seed,
                 quick,
                 verify,
+                engines,
+                states,
+                variants,
             };
             paper::run(&args)?;
             Ok(())

@@ -9,7 +9,7 @@ use crate::data::{
     class_name, class_of, load_corpus, subject_folds, DataSource, Fold, Standardiser,
 };
 use crate::diagnose::{one_step, JoinCounts, OneStep, TraceCheck};
-use crate::learning::{em_config, fit_tied_r, LearnKey, Variant, COV_FLOOR};
+use crate::learning::{em_config, fit_tied_r, LearnKey, PriorStrengths, Variant, COV_FLOOR};
 use crate::splice::{draw_splice, frame_accuracy, mean_std, Splice, SpliceConfig};
 use anyhow::{bail, Context, Result};
 use ndarray::{Array2, ArrayView2, Axis};
@@ -19,7 +19,8 @@ use rayon::prelude::*;
 use serde::Serialize;
 use slds_figure::MotionSequence;
 use slds_infer::{
-    block_labels, compose, path_block_labels, AnyEngine, Engine, EngineKind, SldsModel,
+    block_labels, compose_with, path_block_labels, AnyEngine, ComposeOptions, Engine, EngineKind,
+    SldsModel,
 };
 use slds_learn::{fit, init_from_hmm, FitResult, InitConfig};
 use slds_markov::{CovarianceKind, GaussianHmm, HmmFitConfig};
@@ -43,6 +44,12 @@ pub struct PaperArgs {
     pub quick: bool,
     /// Check the written report afterwards.
     pub verify: bool,
+    /// Restrict the engines.
+    pub engines: Option<Vec<String>>,
+    /// Restrict the numbers of switching states.
+    pub states: Option<Vec<usize>>,
+    /// Restrict the ablation variants (by name).
+    pub variants: Option<Vec<String>>,
 }
 
 /// The sizes of a run.
@@ -79,6 +86,8 @@ pub struct Plan {
     pub splice_blend: usize,
     /// Frames within this distance of a join count as "near a join".
     pub join_radius: usize,
+    /// Prior strengths of the variants with priors.
+    pub prior: PriorStrengths,
 }
 
 impl Plan {
@@ -89,11 +98,36 @@ impl Plan {
             tied_r: true,
             ..base
         };
+        let stable = LearnKey {
+            stable: true,
+            ..base
+        };
+        let prior = LearnKey {
+            prior: true,
+            ..base
+        };
+        let all = LearnKey {
+            stable: true,
+            prior: true,
+            tied_r: true,
+        };
         let variants = vec![
             Variant::new("baseline", base, false),
+            Variant::new("+ stable", stable, false),
+            Variant::new("+ prior", prior, false),
+            Variant::new("+ reset", base, true),
             Variant::new("+ tied R", tied, false),
+            Variant::new("all", all, true),
         ];
-        let default_variant = "baseline".to_string();
+        let default_variant = "all".to_string();
+        let variants = if quick {
+            variants
+                .into_iter()
+                .filter(|v| v.name == "baseline" || v.name == default_variant)
+                .collect()
+        } else {
+            variants
+        };
         Plan {
             states: if quick { vec![1, 2] } else { vec![1, 2, 4] },
             orders: vec![1, 2],
@@ -110,6 +144,7 @@ impl Plan {
             splice_max_len: sc.max_len,
             splice_blend: sc.blend,
             join_radius: 4,
+            prior: PriorStrengths::default(),
         }
     }
 
@@ -166,6 +201,8 @@ pub struct LearnRecord {
     pub exact_e_step: bool,
     /// Wall time of the whole fit (s).
     pub seconds: f64,
+    /// Spectral radii and covariance eigenvalues of the learned SLDS.
+    pub diagnostics: Option<slds_learn::ModelDiagnostics>,
 }
 
 /// How far apart the models learned with different E-step engines are.
@@ -368,21 +405,52 @@ fn kind_name(order: usize) -> String {
     format!("slds{order}")
 }
 
-/// The composite walk ⊕ jog model of a variant.
+/// The composite walk ⊕ jog model of a variant (docs/math.md §8); the
+/// emission is tied when the class models share one `R` (tied-R learning).
 fn compose_variant(parts: &[&SldsModel], eps: f64, v: &Variant) -> Result<slds_infer::Composite> {
-    if v.reset {
-        bail!(
-            "variant {}: switch-reset composites are not available",
-            v.name
-        );
-    }
-    compose(parts, eps).map_err(|e| anyhow::anyhow!("composing SLDS ({}): {e}", v.name))
+    let mut opts = ComposeOptions::new(eps);
+    opts.reset = v.reset;
+    opts.tie_emission = v.learn.tied_r;
+    compose_with(parts, opts).map_err(|e| anyhow::anyhow!("composing SLDS ({}): {e}", v.name))
 }
 
 /// Runs the experiments and writes the report.
 pub fn run(args: &PaperArgs) -> Result<Results> {
     let t0 = Instant::now();
-    let plan = Plan::new(args.quick);
+    let mut plan = Plan::new(args.quick);
+    if let Some(e) = &args.engines {
+        for name in e {
+            engine(name)?;
+        }
+        plan.engines = e.clone();
+    }
+    if let Some(st) = &args.states {
+        if st.contains(&0) {
+            bail!("--states: every number of states must be at least 1");
+        }
+        plan.states = st.clone();
+    }
+    if let Some(v) = &args.variants {
+        for name in v {
+            if !plan.variants.iter().any(|w| &w.name == name) {
+                bail!(
+                    "--variants: unknown variant {name:?} (known: {})",
+                    plan.variants
+                        .iter()
+                        .map(|w| w.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+            }
+        }
+        plan.variants.retain(|w| v.contains(&w.name));
+        if !plan.variants.iter().any(|w| w.name == plan.default_variant) {
+            plan.default_variant = plan.variants[0].name.clone();
+        }
+    }
+    if plan.engines.is_empty() || plan.states.is_empty() || plan.variants.is_empty() {
+        bail!("nothing to run: no engines, states or variants left");
+    }
     let corpus = load_corpus(&args.data, args.seed)?;
     println!("paper: data: {}", corpus.source);
     std::fs::create_dir_all(&args.out)
@@ -580,9 +648,14 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
         if fold.index == 0 {
             let s = *plan.states.last().unwrap();
             let order = *plan.orders.last().unwrap();
-            let m = models.get(0, order, s, "gpb2", default.learn);
+            let en = if plan.engines.iter().any(|e| e == "gpb2") {
+                "gpb2"
+            } else {
+                plan.engines[0].as_str()
+            };
+            let m = models.get(0, order, s, en, default.learn);
             let what = format!(
-                "walk SLDS, order {order}, S = {s}, learned with GPB2 ({})",
+                "walk SLDS, order {order}, S = {s}, learned with {en} ({})",
                 default.name
             );
             synthesis = Some(synthesise(
@@ -747,7 +820,12 @@ pub fn track_only(data: &DataSource, out: &Path, seed: u64) -> Result<()> {
     icfg.cov_floor = COV_FLOOR;
     let (m0, _) = init_from_hmm(&views, &icfg).map_err(|e| anyhow::anyhow!("init: {e}"))?;
     let plan = Plan::new(false);
-    let cfg = em_config(engine("gpb2")?, plan.default().learn, plan.em_iters)?;
+    let cfg = em_config(
+        engine("gpb2")?,
+        plan.default().learn,
+        plan.em_iters,
+        &plan.prior,
+    )?;
     let fitted = fit(m0, &views, &cfg).map_err(|e| anyhow::anyhow!("EM: {e}"))?;
     let held: Vec<&MotionSequence> = fold
         .test
@@ -861,6 +939,7 @@ fn learn_record(
         trace,
         exact_e_step: s == 1,
         seconds,
+        diagnostics: slds_learn::ModelDiagnostics::from_model(&r.model).ok(),
     }
 }
 
@@ -910,6 +989,7 @@ fn learn_fold(
                 trace,
                 exact_e_step: true,
                 seconds: t.elapsed().as_secs_f64(),
+                diagnostics: None,
             });
             per.push((s, f.model));
         }
@@ -932,7 +1012,7 @@ fn learn_fold(
         .map(|(key, order, s, en)| -> Result<_> {
             let (key, order, s) = (*key, *order, *s);
             let t = Instant::now();
-            let cfg = em_config(engine(en)?, key, plan.em_iters)?;
+            let cfg = em_config(engine(en)?, key, plan.em_iters, &plan.prior)?;
             let inits: Vec<SldsModel> = (0..seqs.len())
                 .map(|c| initial_model(plan, fold, c, order, s, &seqs[c], seed))
                 .collect::<Result<_>>()?;
@@ -1254,7 +1334,13 @@ mod tests {
         let views: Vec<ArrayView2<f64>> = walks.iter().map(|a| a.view()).collect();
         let plan = Plan::new(false);
         let m0 = initial_model(&plan, 0, 0, 2, 4, &views, 1).unwrap();
-        let cfg = em_config(engine("gpb2").unwrap(), plan.default().learn, plan.em_iters).unwrap();
+        let cfg = em_config(
+            engine("gpb2").unwrap(),
+            plan.default().learn,
+            plan.em_iters,
+            &plan.prior,
+        )
+        .unwrap();
         let model = fit(m0, &views, &cfg).unwrap().model;
         let mut rng = ChaCha8Rng::seed_from_u64(4242);
         let sample = model.sample(1000, &mut rng);

@@ -162,6 +162,7 @@ fn markdown(r: &Results) -> String {
     }
     ablation(&mut s, r);
     em_traces(&mut s, r);
+    learned_models(&mut s, r);
     // Learning.
     let _ = writeln!(s, "\n## Learning: do the engines learn different models?\n");
     let _ = writeln!(s, "Largest relative Frobenius difference of the learned `A_i` and `Q_i` (after the best regime matching) and largest difference of `Z`, between models learned with two E-step engines from the same HMM initialisation:\n");
@@ -368,6 +369,64 @@ fn ablation(s: &mut String, r: &Results) {
             let _ = writeln!(s);
         }
     }
+}
+
+/// Spectral radii and covariance eigenvalues of the learned models, per
+/// class, model, S and learning configuration (over folds and engines).
+fn learned_models(s: &mut String, r: &Results) {
+    let _ = writeln!(s, "\n## Learned models: stability and noise levels\n");
+    let _ = writeln!(s, "Over the folds and E-step engines: the largest spectral radius of any regime's (companion) dynamics, the share of regimes with radius ≥ 1 (unstable), the smallest eigenvalue of any `Q_i` and the range of the eigenvalues of `R` (standardised units; the eigenvalue floor is {:.0e}).\n", crate::learning::COV_FLOOR);
+    let _ = writeln!(
+        s,
+        "| class | model | S | learning | max radius | unstable regimes | min eig Q | eig R |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    let mut keys: Vec<(String, String, usize, String)> = Vec::new();
+    for l in &r.learning {
+        if let Some(k) = l.learn {
+            let key = (l.class.clone(), l.kind.clone(), l.states, learn_name(r, k));
+            if !keys.contains(&key) {
+                keys.push(key);
+            }
+        }
+    }
+    for key in keys {
+        let (mut rad, mut unst, mut nreg, mut qmin, mut rmin, mut rmax) =
+            (0.0f64, 0usize, 0usize, f64::INFINITY, f64::INFINITY, 0.0f64);
+        for l in &r.learning {
+            let Some(k) = l.learn else { continue };
+            if (l.class.clone(), l.kind.clone(), l.states, learn_name(r, k)) != key {
+                continue;
+            }
+            if let Some(d) = &l.diagnostics {
+                rad = rad.max(d.max_spectral_radius);
+                for g in &d.regimes {
+                    nreg += 1;
+                    unst += usize::from(g.spectral_radius >= 1.0);
+                    qmin = qmin.min(g.q_eigenvalues.first().copied().unwrap_or(f64::NAN));
+                }
+                for e in d.r_eigenvalues.iter().flatten() {
+                    rmin = rmin.min(*e);
+                    rmax = rmax.max(*e);
+                }
+            }
+        }
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {:.3} | {} / {} | {:.1e} | {:.1e} – {:.1e} |",
+            key.0, key.1, key.2, key.3, rad, unst, nreg, qmin, rmin, rmax
+        );
+    }
+}
+
+/// The name of a learning configuration: the first variant that uses it without reset.
+fn learn_name(r: &Results, k: crate::learning::LearnKey) -> String {
+    r.plan
+        .variants
+        .iter()
+        .find(|v| v.learn == k && !v.reset)
+        .or_else(|| r.plan.variants.iter().find(|v| v.learn == k))
+        .map_or_else(|| format!("{k:?}"), |v| v.name.clone())
 }
 
 fn yes(b: bool) -> &'static str {

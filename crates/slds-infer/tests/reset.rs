@@ -13,8 +13,8 @@ use rand_chacha::ChaCha8Rng;
 use slds_infer::testing::{mean_tv, random_model, random_reset_composite, rms};
 use slds_infer::{
     block_labels, compose_with, path_block_labels, AnyEngine, ComposeOptions, Dynamics, Emission,
-    EmissionSpec, Engine, EngineKind, ExactConfig, InferError, InitialState, ResetSpec,
-    SldsModel, SldsPosterior, VariationalConfig, VariationalInit,
+    EmissionSpec, Engine, EngineKind, ExactConfig, InferError, InitialState, ResetSpec, SldsModel,
+    SldsPosterior, VariationalConfig, VariationalInit,
 };
 use slds_markov::MarkovChain;
 
@@ -42,7 +42,15 @@ fn reset_mass(model: &SldsModel, post: &SldsPosterior) -> f64 {
     m
 }
 
-fn check_exact(seed: u64, sizes: &[usize], n: usize, m: usize, order: usize, t: usize, missing: bool) {
+fn check_exact(
+    seed: u64,
+    sizes: &[usize],
+    n: usize,
+    m: usize,
+    order: usize,
+    t: usize,
+    missing: bool,
+) {
     let mut r = rng(seed);
     let comp = random_reset_composite(&mut r, sizes, n, m, order, 1.0, 0.3);
     let model = comp.model;
@@ -204,7 +212,10 @@ fn approximate_engines_close_to_exact_with_resets() {
             lp + dense_path(&model, path, y.view()).loglik
         };
         let vj = joint(vi.map_path.as_ref().unwrap());
-        assert!((vi.objective - vj).abs() < 1e-9 * vj.abs().max(1.0), "seed {seed}");
+        assert!(
+            (vi.objective - vj).abs() < 1e-9 * vj.abs().max(1.0),
+            "seed {seed}"
+        );
         assert!(vi.objective <= joint(ex.map_path.as_ref().unwrap()) + 1e-9);
         for p in [&g2, &g1, &vi] {
             for row in p.switch_marginals.rows() {
@@ -224,7 +235,13 @@ fn approximate_engines_close_to_exact_with_resets() {
     assert!(tv1 < 0.1, "gpb1 last-step tv {tv1}");
 }
 
-fn check_variational(seed: u64, sizes: &[usize], n: usize, t: usize, init: VariationalInit) -> (f64, f64) {
+fn check_variational(
+    seed: u64,
+    sizes: &[usize],
+    n: usize,
+    t: usize,
+    init: VariationalInit,
+) -> (f64, f64) {
     let mut r = rng(seed);
     let comp = random_reset_composite(&mut r, sizes, n, 2, 1, 1.0, 0.15);
     let model = comp.model;
@@ -296,7 +313,16 @@ fn variational_refuses_resets_at_order_2() {
     let e = VariationalConfig::default()
         .infer(&comp.model, y.view())
         .unwrap_err();
-    assert!(matches!(e, InferError::Unsupported { engine: "variational", .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            InferError::Unsupported {
+                engine: "variational",
+                ..
+            }
+        ),
+        "{e}"
+    );
 }
 
 fn assert_same(a: &SldsPosterior, b: &SldsPosterior, what: &str) {
@@ -306,7 +332,10 @@ fn assert_same(a: &SldsPosterior, b: &SldsPosterior, what: &str) {
         a.objective,
         b.objective
     );
-    assert!(rel_err(&a.switch_marginals, &b.switch_marginals) < 1e-9, "{what}");
+    assert!(
+        rel_err(&a.switch_marginals, &b.switch_marginals) < 1e-9,
+        "{what}"
+    );
     assert!(rel_err(&a.state_mean, &b.state_mean) < 1e-8, "{what}");
     assert!(rel_err(&a.state_cov, &b.state_cov) < 1e-8, "{what}");
 }
@@ -398,8 +427,18 @@ fn lds(a: Array2<f64>, q: f64, mu0: Array1<f64>, v0: f64) -> SldsModel {
 /// The sampler draws `z_t ~ N(mu0_i, V0_i)` exactly at the reset steps.
 #[test]
 fn sampler_draws_afresh_at_resets() {
-    let a = lds(array![[0.9, 0.0], [0.0, 0.9]], 0.01, array![50.0, 50.0], 1e-10);
-    let b = lds(array![[0.5, 0.1], [-0.1, 0.5]], 0.01, array![-50.0, 50.0], 1e-10);
+    let a = lds(
+        array![[0.9, 0.0], [0.0, 0.9]],
+        0.01,
+        array![50.0, 50.0],
+        1e-10,
+    );
+    let b = lds(
+        array![[0.5, 0.1], [-0.1, 0.5]],
+        0.01,
+        array![-50.0, 50.0],
+        1e-10,
+    );
     let opts = ComposeOptions {
         eps: 0.2,
         reset: true,
@@ -440,14 +479,24 @@ fn compose_options_tie_emission_and_validation() {
     };
     let e = compose_with(&[&a, &b], opts).unwrap_err();
     assert!(
-        matches!(e, InferError::EmissionMismatch { index: 1, regime: 0, what: "c" }),
+        matches!(
+            e,
+            InferError::EmissionMismatch {
+                index: 1,
+                regime: 0,
+                what: "c"
+            }
+        ),
         "{e}"
     );
     if let EmissionSpec::Shared(e) = &mut b.emission {
         e.c = ea.c.clone();
     }
     let e = compose_with(&[&a, &b], opts).unwrap_err();
-    assert!(matches!(e, InferError::EmissionMismatch { what: "d", .. }), "{e}");
+    assert!(
+        matches!(e, InferError::EmissionMismatch { what: "d", .. }),
+        "{e}"
+    );
     if let EmissionSpec::Shared(e) = &mut b.emission {
         e.d = ea.d.clone();
     }
@@ -457,7 +506,12 @@ fn compose_options_tie_emission_and_validation() {
     };
     let want = (&ra + &rb) / 2.0;
     assert!(rel_err(&et.r, &want) < 1e-15);
-    assert_eq!(comp.model.reset, Some(ResetSpec { blocks: vec![0, 0, 1] }));
+    assert_eq!(
+        comp.model.reset,
+        Some(ResetSpec {
+            blocks: vec![0, 0, 1]
+        })
+    );
     // without tying, different R falls back to per-regime emission
     let plain = compose_with(&[&a, &b], ComposeOptions::new(0.1)).unwrap();
     assert!(matches!(plain.model.emission, EmissionSpec::PerRegime(_)));
@@ -484,7 +538,14 @@ fn compose_options_tie_emission_and_validation() {
         .with_reset(Some(ResetSpec { blocks: vec![0] }))
         .unwrap_err();
     assert!(
-        matches!(e, InferError::RegimeCount { param: "reset.blocks", expected: 2, found: 1 }),
+        matches!(
+            e,
+            InferError::RegimeCount {
+                param: "reset.blocks",
+                expected: 2,
+                found: 1
+            }
+        ),
         "{e}"
     );
 }
@@ -521,8 +582,10 @@ fn reset_composite_segments_splices_at_least_as_well() {
             (&pc.model, &mut acc_p, &mut vacc_p),
         ] {
             let g2 = run(EngineKind::Gpb2, model, &smp.y);
-            *acc += accuracy(&block_labels(g2.switch_marginals.view(), &rc.offsets), &truth)
-                / k as f64;
+            *acc += accuracy(
+                &block_labels(g2.switch_marginals.view(), &rc.offsets),
+                &truth,
+            ) / k as f64;
             let vi = run(EngineKind::Viterbi, model, &smp.y);
             *vacc += accuracy(
                 &path_block_labels(vi.map_path.as_ref().unwrap(), &rc.offsets),
