@@ -878,9 +878,8 @@ fn compose_reset_and_tie_emission() {
         assert!(help.contains(needle), "compose --help lacks {needle:?}");
     }
     // one_regime with two_regime's C and d but its own R
-    let read = |p: &Path| -> Value {
-        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
-    };
+    let read =
+        |p: &Path| -> Value { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
     let two = read(&fixture("two_regime.json"));
     let mut one = read(&fixture("one_regime.json"));
     one["emission"]["c"] = two["emission"]["c"].clone();
@@ -909,7 +908,11 @@ fn compose_reset_and_tie_emission() {
         };
         for (a, want) in [(0, 0.15), (1, 0.25)] {
             let avg = 0.5 * (r2[a][a].as_f64().unwrap() + want);
-            assert!((e.r[[a, a]] - avg).abs() < 1e-15, "{} vs {avg}", e.r[[a, a]]);
+            assert!(
+                (e.r[[a, a]] - avg).abs() < 1e-15,
+                "{} vs {avg}",
+                e.r[[a, a]]
+            );
         }
         if ext == "json" {
             let v = read(&both);
@@ -945,7 +948,12 @@ fn compose_reset_and_tie_emission() {
             .arg(fixture("one_regime.json"))
             .args(["--tie-emission", "--out"])
             .arg(&out),
-        &["one_regime.json", "two_regime.json", "`c`", "--tie-emission"],
+        &[
+            "one_regime.json",
+            "two_regime.json",
+            "`c`",
+            "--tie-emission",
+        ],
         Some(&out),
     );
 }

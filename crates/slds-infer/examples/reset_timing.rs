@@ -37,7 +37,11 @@ fn main() {
             if kind == EngineKind::Variational && order > 1 {
                 continue;
             }
-            let t = if kind == EngineKind::Variational { 500 } else { 2000 };
+            let t = if kind == EngineKind::Variational {
+                500
+            } else {
+                2000
+            };
             let y = reset.sample(t, &mut rng).y;
             let eng = AnyEngine::default_for(kind);
             let mut best = [f64::INFINITY; 2];

@@ -113,8 +113,7 @@ impl PathLds {
             if prep.is_reset(path[tt], k) {
                 // G = 0: the future carries no information back over a reset
                 self.sm[tt * p..(tt + 1) * p].copy_from_slice(&self.fm[tt * p..(tt + 1) * p]);
-                self.sp[tt * pp..(tt + 1) * pp]
-                    .copy_from_slice(&self.fp[tt * pp..(tt + 1) * pp]);
+                self.sp[tt * pp..(tt + 1) * pp].copy_from_slice(&self.fp[tt * pp..(tt + 1) * pp]);
                 self.cross[tt * pp..(tt + 1) * pp].fill(0.0);
                 continue;
             }

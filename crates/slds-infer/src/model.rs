@@ -814,7 +814,11 @@ impl Prepared {
             reset: model
                 .reset
                 .as_ref()
-                .map(|r| (0..s * s).map(|h| r.is_reset(h / s, h % s)).collect::<Vec<_>>())
+                .map(|r| {
+                    (0..s * s)
+                        .map(|h| r.is_reset(h / s, h % s))
+                        .collect::<Vec<_>>()
+                })
                 .filter(|mask| mask.iter().any(|&b| b)),
         }
     }

@@ -536,10 +536,9 @@ impl Engine for VariationalConfig {
                                             + mu[a] * mu[b]);
                                 }
                             }
-                            lreset[tt * s + i] = -0.5 * quad
-                                - 0.5 * terms[i].logdet_v0
-                                - 0.5 * pz as f64 * LN_2PI
-                                + em_term[i];
+                            lreset[tt * s + i] =
+                                -0.5 * quad - 0.5 * terms[i].logdet_v0 - 0.5 * pz as f64 * LN_2PI
+                                    + em_term[i];
                         }
                     }
                 }
@@ -737,7 +736,8 @@ impl PairFb {
         for tt in 1..t {
             for i in 0..s {
                 for j in 0..s {
-                    self.buf[j] = self.alpha[(tt - 1) * s + j] + prep.log_z[j * s + i] + phi(tt, j, i);
+                    self.buf[j] =
+                        self.alpha[(tt - 1) * s + j] + prep.log_z[j * s + i] + phi(tt, j, i);
                 }
                 self.alpha[tt * s + i] = kern::logsumexp(&self.buf);
             }

@@ -13,8 +13,8 @@ use rand_chacha::ChaCha8Rng;
 use slds_infer::testing::{mean_tv, random_model, random_reset_composite, rms};
 use slds_infer::{
     block_labels, compose_with, path_block_labels, AnyEngine, ComposeOptions, Dynamics, Emission,
-    EmissionSpec, Engine, EngineKind, ExactConfig, InferError, InitialState, ResetSpec,
-    SldsModel, SldsPosterior, VariationalConfig, VariationalInit,
+    EmissionSpec, Engine, EngineKind, ExactConfig, InferError, InitialState, ResetSpec, SldsModel,
+    SldsPosterior, VariationalConfig, VariationalInit,
 };
 use slds_markov::MarkovChain;
 
@@ -42,7 +42,15 @@ fn reset_mass(model: &SldsModel, post: &SldsPosterior) -> f64 {
     m
 }
 
-fn check_exact(seed: u64, sizes: &[usize], n: usize, m: usize, order: usize, t: usize, missing: bool) {
+fn check_exact(
+    seed: u64,
+    sizes: &[usize],
+    n: usize,
+    m: usize,
+    order: usize,
+    t: usize,
+    missing: bool,
+) {
     let mut r = rng(seed);
     let comp = random_reset_composite(&mut r, sizes, n, m, order, 1.0, 0.3);
     let model = comp.model;
@@ -204,7 +212,10 @@ fn approximate_engines_close_to_exact_with_resets() {
             lp + dense_path(&model, path, y.view()).loglik
         };
         let vj = joint(vi.map_path.as_ref().unwrap());
-        assert!((vi.objective - vj).abs() < 1e-9 * vj.abs().max(1.0), "seed {seed}");
+        assert!(
+            (vi.objective - vj).abs() < 1e-9 * vj.abs().max(1.0),
+            "seed {seed}"
+        );
         assert!(vi.objective <= joint(ex.map_path.as_ref().unwrap()) + 1e-9);
         for p in [&g2, &g1, &vi] {
             for row in p.switch_marginals.rows() {
@@ -224,7 +235,13 @@ fn approximate_engines_close_to_exact_with_resets() {
     assert!(tv1 < 0.1, "gpb1 last-step tv {tv1}");
 }
 
-fn check_variational(seed: u64, sizes: &[usize], n: usize, t: usize, init: VariationalInit) -> (f64, f64) {
+fn check_variational(
+    seed: u64,
+    sizes: &[usize],
+    n: usize,
+    t: usize,
+    init: VariationalInit,
+) -> (f64, f64) {
     let mut r = rng(seed);
     let comp = random_reset_composite(&mut r, sizes, n, 2, 1, 1.0, 0.15);
     let model = comp.model;
@@ -296,7 +313,16 @@ fn variational_refuses_resets_at_order_2() {
     let e = VariationalConfig::default()
         .infer(&comp.model, y.view())
         .unwrap_err();
-    assert!(matches!(e, InferError::Unsupported { engine: "variational", .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            InferError::Unsupported {
+                engine: "variational",
+                ..
+            }
+        ),
+        "{e}"
+    );
 }
 
 fn assert_same(a: &SldsPosterior, b: &SldsPosterior, what: &str) {
@@ -306,7 +332,10 @@ fn assert_same(a: &SldsPosterior, b: &SldsPosterior, what: &str) {
         a.objective,
         b.objective
     );
-    assert!(rel_err(&a.switch_marginals, &b.switch_marginals) < 1e-9, "{what}");
+    assert!(
+        rel_err(&a.switch_marginals, &b.switch_marginals) < 1e-9,
+        "{what}"
+    );
     assert!(rel_err(&a.state_mean, &b.state_mean) < 1e-8, "{what}");
     assert!(rel_err(&a.state_cov, &b.state_cov) < 1e-8, "{what}");
 }
@@ -398,8 +427,18 @@ fn lds(a: Array2<f64>, q: f64, mu0: Array1<f64>, v0: f64) -> SldsModel {
 /// The sampler draws `z_t ~ N(mu0_i, V0_i)` exactly at the reset steps.
 #[test]
 fn sampler_draws_afresh_at_resets() {
-    let a = lds(array![[0.9, 0.0], [0.0, 0.9]], 0.01, array![50.0, 50.0], 1e-10);
-    let b = lds(array![[0.5, 0.1], [-0.1, 0.5]], 0.01, array![-50.0, 50.0], 1e-10);
+    let a = lds(
+        array![[0.9, 0.0], [0.0, 0.9]],
+        0.01,
+        array![50.0, 50.0],
+        1e-10,
+    );
+    let b = lds(
+        array![[0.5, 0.1], [-0.1, 0.5]],
+        0.01,
+        array![-50.0, 50.0],
+        1e-10,
+    );
     let opts = ComposeOptions {
         eps: 0.2,
         reset: true,
@@ -440,14 +479,24 @@ fn compose_options_tie_emission_and_validation() {
     };
     let e = compose_with(&[&a, &b], opts).unwrap_err();
     assert!(
-        matches!(e, InferError::EmissionMismatch { index: 1, regime: 0, what: "c" }),
+        matches!(
+            e,
+            InferError::EmissionMismatch {
+                index: 1,
+                regime: 0,
+                what: "c"
+            }
+        ),
         "{e}"
     );
     if let EmissionSpec::Shared(e) = &mut b.emission {
         e.c = ea.c.clone();
     }
     let e = compose_with(&[&a, &b], opts).unwrap_err();
-    assert!(matches!(e, InferError::EmissionMismatch { what: "d", .. }), "{e}");
+    assert!(
+        matches!(e, InferError::EmissionMismatch { what: "d", .. }),
+        "{e}"
+    );
     if let EmissionSpec::Shared(e) = &mut b.emission {
         e.d = ea.d.clone();
     }
@@ -457,7 +506,12 @@ fn compose_options_tie_emission_and_validation() {
     };
     let want = (&ra + &rb) / 2.0;
     assert!(rel_err(&et.r, &want) < 1e-15);
-    assert_eq!(comp.model.reset, Some(ResetSpec { blocks: vec![0, 0, 1] }));
+    assert_eq!(
+        comp.model.reset,
+        Some(ResetSpec {
+            blocks: vec![0, 0, 1]
+        })
+    );
     // without tying, different R falls back to per-regime emission
     let plain = compose_with(&[&a, &b], ComposeOptions::new(0.1)).unwrap();
     assert!(matches!(plain.model.emission, EmissionSpec::PerRegime(_)));
@@ -484,21 +538,48 @@ fn compose_options_tie_emission_and_validation() {
         .with_reset(Some(ResetSpec { blocks: vec![0] }))
         .unwrap_err();
     assert!(
-        matches!(e, InferError::RegimeCount { param: "reset.blocks", expected: 2, found: 1 }),
+        matches!(
+            e,
+            InferError::RegimeCount {
+                param: "reset.blocks",
+                expected: 2,
+                found: 1
+            }
+        ),
         "{e}"
     );
 }
 
-fn accuracy(labels: &[usize], truth: &[usize]) -> f64 {
-    labels.iter().zip(truth).filter(|(a, b)| a == b).count() as f64 / truth.len() as f64
+/// Fraction of frames labelled as the truth: overall, and within ±4 frames of
+/// a join (a change of the true block) — `(correct, total)` pairs.
+fn accuracy(labels: &[usize], truth: &[usize]) -> [(usize, usize); 2] {
+    let near = |t: usize| {
+        (t.saturating_sub(4)..(t + 5).min(truth.len())).any(|u| u > 0 && truth[u] != truth[u - 1])
+    };
+    let mut out = [(0, 0); 2];
+    for t in 0..truth.len() {
+        let ok = (labels[t] == truth[t]) as usize;
+        out[0].0 += ok;
+        out[0].1 += 1;
+        if near(t) {
+            out[1].0 += ok;
+            out[1].1 += 1;
+        }
+    }
+    out
+}
+
+fn ratio(c: (usize, usize)) -> f64 {
+    c.0 as f64 / c.1.max(1) as f64
 }
 
 /// Spliced sequences sampled from a reset composite of two models with
 /// different dynamics ("walk": slow rotation, small noise; "jog": fast
 /// rotation, 10× the noise; the initial states far apart). Each join restarts
 /// the motion. The reset composite segments at least as well as the plain
-/// composite of the same parts, with GPB2 and with Viterbi (measured over 12
-/// sequences of 300 frames; the numbers are printed).
+/// composite of the same parts (tied emission), with GPB2 and with Viterbi,
+/// overall and within ±4 frames of the joins (12 sequences of 300 frames; the
+/// numbers are printed).
 #[test]
 fn reset_composite_segments_splices_at_least_as_well() {
     let rot = |r: f64, th: f64| array![[r * th.cos(), -r * th.sin()], [r * th.sin(), r * th.cos()]];
@@ -511,33 +592,42 @@ fn reset_composite_segments_splices_at_least_as_well() {
     };
     let rc = compose_with(&[&walk, &jog], opts(true)).unwrap();
     let pc = compose_with(&[&walk, &jog], opts(false)).unwrap();
-    let (mut acc_r, mut acc_p, mut vacc_r, mut vacc_p) = (0.0, 0.0, 0.0, 0.0);
-    let k = 12;
-    for seed in 0..k {
+    // [model][engine][overall, near joins] (correct, total)
+    let mut acc = [[[(0usize, 0usize); 2]; 2]; 2];
+    let mut joins = 0;
+    for seed in 0..12 {
         let smp = rc.model.sample(300, &mut rng(900 + seed));
         let truth = path_block_labels(&smp.s, &rc.offsets);
-        for (model, acc, vacc) in [
-            (&rc.model, &mut acc_r, &mut vacc_r),
-            (&pc.model, &mut acc_p, &mut vacc_p),
-        ] {
+        joins += truth.windows(2).filter(|w| w[0] != w[1]).count();
+        for (mi, model) in [&pc.model, &rc.model].into_iter().enumerate() {
             let g2 = run(EngineKind::Gpb2, model, &smp.y);
-            *acc += accuracy(&block_labels(g2.switch_marginals.view(), &rc.offsets), &truth)
-                / k as f64;
             let vi = run(EngineKind::Viterbi, model, &smp.y);
-            *vacc += accuracy(
-                &path_block_labels(vi.map_path.as_ref().unwrap(), &rc.offsets),
-                &truth,
-            ) / k as f64;
+            let labels = [
+                block_labels(g2.switch_marginals.view(), &rc.offsets),
+                path_block_labels(vi.map_path.as_ref().unwrap(), &rc.offsets),
+            ];
+            for (ei, l) in labels.iter().enumerate() {
+                for (k, c) in accuracy(l, &truth).into_iter().enumerate() {
+                    acc[mi][ei][k].0 += c.0;
+                    acc[mi][ei][k].1 += c.1;
+                }
+            }
         }
     }
-    eprintln!(
-        "splice segmentation accuracy: gpb2 plain {acc_p:.4} reset {acc_r:.4}; \
-         viterbi plain {vacc_p:.4} reset {vacc_r:.4}"
-    );
-    assert!(acc_r >= acc_p, "gpb2: reset {acc_r} < plain {acc_p}");
-    assert!(vacc_r >= vacc_p, "viterbi: reset {vacc_r} < plain {vacc_p}");
+    for (ei, engine) in ["gpb2", "viterbi"].into_iter().enumerate() {
+        let [p, r] = [acc[0][ei], acc[1][ei]];
+        eprintln!(
+            "splices ({joins} joins): {engine} accuracy plain {:.4} reset {:.4}; \
+             within ±4 frames of a join plain {:.4} reset {:.4}",
+            ratio(p[0]),
+            ratio(r[0]),
+            ratio(p[1]),
+            ratio(r[1])
+        );
+        assert!(ratio(r[0]) >= ratio(p[0]), "{engine} overall");
+        assert!(ratio(r[1]) >= ratio(p[1]), "{engine} near joins");
+    }
 }
-
 /// The online filters share the batch engines' step code, resets included.
 #[test]
 fn online_filters_match_batch_with_resets() {

@@ -339,6 +339,9 @@ fn reset_structure_round_trips_and_is_optional() {
         Err(LearnError::Field { field, .. }) => assert_eq!(field, "reset.blocks"),
         other => panic!("{other:?}"),
     }
-    let good = EXAMPLE.replace(r#""comment""#, r#""reset": { "blocks": [4, 7] }, "comment""#);
+    let good = EXAMPLE.replace(
+        r#""comment""#,
+        r#""reset": { "blocks": [4, 7] }, "comment""#,
+    );
     assert!(from_json_str(&good).unwrap().is_reset(0, 1));
 }
