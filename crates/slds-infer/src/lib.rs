@@ -5,7 +5,10 @@
 //!
 //! * [`SldsModel`]: a validated SLDS of order `p` (stacked internally to first
 //!   order on `z_t = [x_t; …; x_{t-p+1}]`), its sampler, and [`compose`] for
-//!   block models (walk ⊕ jog).
+//!   block models (walk ⊕ jog); [`compose_with`] adds switch resets
+//!   ([`ResetSpec`]: a change of block redraws the state from the entered
+//!   regime's initial distribution, which every engine honours) and a tied
+//!   emission.
 //! * Engines, all behind the [`Engine`] trait and returning one
 //!   [`SldsPosterior`] record: exact enumeration ([`ExactConfig`]), approximate
 //!   Viterbi ([`ViterbiConfig`]), GPB2 filter + Kim smoother ([`Gpb2Config`]),

@@ -39,7 +39,8 @@
 //!
 //! The first sweep needs pairwise weights: from the initial `w` they are
 //! `ξ_t[j,i] = w_t[i] · w_{t-1}[j] Z[j][i] / Σ_{j'} w_{t-1}[j'] Z[j'][i]`.
-//! EM statistics leave the reset share out (weight `ν_t[i]`).
+//! EM statistics leave the reset share out (weight `ν_t[i]`). The HMM start
+//! (per-regime Kalman filters) ignores resets: it is only a start.
 //!
 //! Order `p > 1` with resets is refused ([`InferError::Unsupported`]): a reset
 //! draws the whole stacked state `z_t`, i.e. fresh copies of the lagged states

@@ -28,6 +28,20 @@ fn run(kind: EngineKind, model: &SldsModel, y: &Array2<f64>) -> SldsPosterior {
         .unwrap_or_else(|e| panic!("{kind}: {e}"))
 }
 
+/// The EM statistics leave out exactly the reset steps: `Σ_i W_i` is the
+/// posterior mass of the non-reset transitions.
+fn check_stats_exclude_resets(model: &SldsModel, post: &SldsPosterior) {
+    let st = post.stats.as_ref().expect("stats");
+    let t1 = post.expected_transitions.sum();
+    let non_reset = t1 - reset_mass(model, post);
+    assert!(
+        (st.w.sum() - non_reset).abs() < 1e-9 * t1.max(1.0),
+        "{}: W {} vs non-reset mass {non_reset}",
+        post.engine,
+        st.w.sum()
+    );
+}
+
 /// Posterior mass of cross-block (reset) transitions.
 fn reset_mass(model: &SldsModel, post: &SldsPosterior) -> f64 {
     let s = model.num_regimes();
@@ -222,6 +236,9 @@ fn approximate_engines_close_to_exact_with_resets() {
                 assert!((row.sum() - 1.0).abs() < 1e-9);
             }
         }
+        for p in [&ex, &g2, &vi] {
+            check_stats_exclude_resets(&model, p);
+        }
     }
     eprintln!(
         "reset composites: gpb2 tv {tv2:.4} rms {rms2:.4} |dll| {ll2:.4}; gpb1 |dll| {ll1:.4} \
@@ -274,6 +291,7 @@ fn check_variational(
         assert!((row.sum() - 1.0).abs() < 1e-9);
     }
     assert!((vb.expected_transitions.sum() - (t - 1) as f64).abs() < 1e-9);
+    check_stats_exclude_resets(&model, &vb);
     (
         ex.objective - vb.objective,
         mean_tv(vb.switch_marginals.view(), ex.switch_marginals.view()),
