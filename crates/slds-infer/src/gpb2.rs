@@ -5,7 +5,8 @@
 //! packed (lower triangle). For `T = 10^6, S = 4, N = 8` (order 1) that is
 //! `T·S·(P + P(P+1)/2)·8 B = 10^6·4·44·8 B ≈ 1.41 GB`, plus the outputs
 //! (`E[x_t]`, `Cov(x_t)`, marginals: `10^6·(8 + 64 + 4)·8 B ≈ 0.61 GB`):
-//! about 2.0 GB in total. The smoothed per-regime Gaussians are kept for two
+//! about 2.0 GB in total (a model with switch resets also stores the filter's
+//! pairwise weights, `T·S²·8 B`, 0.13 GB more). The smoothed per-regime Gaussians are kept for two
 //! steps only and the EM statistics are accumulated on the fly.
 //!
 //! # Switch resets (docs/math.md §8)
@@ -24,9 +25,9 @@
 //! (the last step because `s_{t+1}` depends on the past only through `s_t`):
 //! `mˢ_{t|jk} = m_{t|j}`, `Pˢ_{t|jk} = P_{t|j}` and `V_{t+1,t|jk} = 0` — the
 //! RTS step with gain `G = 0`. The collapse over `k` is unchanged, and the
-//! pair's step is left out of
-//! regime `k`'s dynamics statistics (its `z_{t+1}` does not depend on `z_t`);
-//! `P(s_t=j, s_{t+1}=k | Y)` still counts in the expected transitions.
+//! pair's step is left out of regime `k`'s dynamics statistics (its `z_{t+1}`
+//! does not depend on `z_t`); `P(s_t=j, s_{t+1}=k | Y)` still counts in the
+//! expected transitions.
 //!
 //! Weights: exactly, `P(s_t=j | s_{t+1}=k, Y) ∝ M_t[j] Z[j][k] p(y_{t+1:T-1} | s_t=j, s_{t+1}=k, y_{0:t})`.
 //! Kim's `U[j,k]` drops the last factor. With resets that factor is far from

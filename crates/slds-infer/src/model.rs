@@ -107,8 +107,10 @@ pub struct SldsModel {
     /// Observation model.
     pub emission: EmissionSpec,
     /// Optional switch-reset structure ([`ResetSpec`]); `None` = every step
-    /// follows the dynamics (the paper's model). Absent in older files.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// follows the dynamics (the paper's model). Defaults to `None` when a
+    /// self-describing serialisation (JSON) of an older model lacks it; always
+    /// written, so non-self-describing formats (bincode) stay decodable.
+    #[serde(default)]
     pub reset: Option<ResetSpec>,
 }
 
