@@ -669,3 +669,25 @@ fn online_filters_match_batch_with_resets() {
     assert_eq!(ov.best().1, vi.objective);
     assert_eq!(&ov.map_path(), vi.map_path.as_ref().unwrap());
 }
+
+/// Well-separated regimes (as `engines.rs::viterbi_path_is_exact_map_when_separated`):
+/// on reset composites the Viterbi path is the exact MAP path.
+#[test]
+fn viterbi_path_is_exact_map_on_separated_reset_composites() {
+    let mut crossing = 0;
+    for seed in 0..8u64 {
+        let mut r = rng(500 + seed);
+        let sizes: &[usize] = if seed % 2 == 0 { &[1, 1] } else { &[2, 1] };
+        let mut model = random_reset_composite(&mut r, sizes, 2, 2, 1, 4.0, 0.15).model;
+        if let EmissionSpec::Shared(e) = &mut model.emission {
+            e.r *= 0.05;
+        }
+        let y = model.sample(7, &mut r).y;
+        let ex = run(EngineKind::Exact, &model, &y);
+        let vi = run(EngineKind::Viterbi, &model, &y);
+        assert_eq!(vi.map_path, ex.map_path, "seed {seed}");
+        let path = ex.map_path.unwrap();
+        crossing += path.windows(2).any(|w| model.is_reset(w[0], w[1])) as usize;
+    }
+    assert!(crossing >= 2, "only {crossing} MAP paths change block");
+}
