@@ -28,6 +28,20 @@ fn run(kind: EngineKind, model: &SldsModel, y: &Array2<f64>) -> SldsPosterior {
         .unwrap_or_else(|e| panic!("{kind}: {e}"))
 }
 
+/// The EM statistics leave out exactly the reset steps: `Σ_i W_i` is the
+/// posterior mass of the non-reset transitions.
+fn check_stats_exclude_resets(model: &SldsModel, post: &SldsPosterior) {
+    let st = post.stats.as_ref().expect("stats");
+    let t1 = post.expected_transitions.sum();
+    let non_reset = t1 - reset_mass(model, post);
+    assert!(
+        (st.w.sum() - non_reset).abs() < 1e-9 * t1.max(1.0),
+        "{}: W {} vs non-reset mass {non_reset}",
+        post.engine,
+        st.w.sum()
+    );
+}
+
 /// Posterior mass of cross-block (reset) transitions.
 fn reset_mass(model: &SldsModel, post: &SldsPosterior) -> f64 {
     let s = model.num_regimes();
@@ -222,6 +236,9 @@ fn approximate_engines_close_to_exact_with_resets() {
                 assert!((row.sum() - 1.0).abs() < 1e-9);
             }
         }
+        for p in [&ex, &g2, &vi] {
+            check_stats_exclude_resets(&model, p);
+        }
     }
     eprintln!(
         "reset composites: gpb2 tv {tv2:.4} rms {rms2:.4} |dll| {ll2:.4}; gpb1 |dll| {ll1:.4} \
@@ -274,6 +291,7 @@ fn check_variational(
         assert!((row.sum() - 1.0).abs() < 1e-9);
     }
     assert!((vb.expected_transitions.sum() - (t - 1) as f64).abs() < 1e-9);
+    check_stats_exclude_resets(&model, &vb);
     (
         ex.objective - vb.objective,
         mean_tv(vb.switch_marginals.view(), ex.switch_marginals.view()),
@@ -550,16 +568,36 @@ fn compose_options_tie_emission_and_validation() {
     );
 }
 
-fn accuracy(labels: &[usize], truth: &[usize]) -> f64 {
-    labels.iter().zip(truth).filter(|(a, b)| a == b).count() as f64 / truth.len() as f64
+/// Fraction of frames labelled as the truth: overall, and within ±4 frames of
+/// a join (a change of the true block) — `(correct, total)` pairs.
+fn accuracy(labels: &[usize], truth: &[usize]) -> [(usize, usize); 2] {
+    let near = |t: usize| {
+        (t.saturating_sub(4)..(t + 5).min(truth.len())).any(|u| u > 0 && truth[u] != truth[u - 1])
+    };
+    let mut out = [(0, 0); 2];
+    for t in 0..truth.len() {
+        let ok = (labels[t] == truth[t]) as usize;
+        out[0].0 += ok;
+        out[0].1 += 1;
+        if near(t) {
+            out[1].0 += ok;
+            out[1].1 += 1;
+        }
+    }
+    out
+}
+
+fn ratio(c: (usize, usize)) -> f64 {
+    c.0 as f64 / c.1.max(1) as f64
 }
 
 /// Spliced sequences sampled from a reset composite of two models with
 /// different dynamics ("walk": slow rotation, small noise; "jog": fast
 /// rotation, 10× the noise; the initial states far apart). Each join restarts
 /// the motion. The reset composite segments at least as well as the plain
-/// composite of the same parts, with GPB2 and with Viterbi (measured over 12
-/// sequences of 300 frames; the numbers are printed).
+/// composite of the same parts (tied emission), with GPB2 and with Viterbi,
+/// overall and within ±4 frames of the joins (12 sequences of 300 frames; the
+/// numbers are printed).
 #[test]
 fn reset_composite_segments_splices_at_least_as_well() {
     let rot = |r: f64, th: f64| array![[r * th.cos(), -r * th.sin()], [r * th.sin(), r * th.cos()]];
@@ -572,35 +610,42 @@ fn reset_composite_segments_splices_at_least_as_well() {
     };
     let rc = compose_with(&[&walk, &jog], opts(true)).unwrap();
     let pc = compose_with(&[&walk, &jog], opts(false)).unwrap();
-    let (mut acc_r, mut acc_p, mut vacc_r, mut vacc_p) = (0.0, 0.0, 0.0, 0.0);
-    let k = 12;
-    for seed in 0..k {
+    // [model][engine][overall, near joins] (correct, total)
+    let mut acc = [[[(0usize, 0usize); 2]; 2]; 2];
+    let mut joins = 0;
+    for seed in 0..12 {
         let smp = rc.model.sample(300, &mut rng(900 + seed));
         let truth = path_block_labels(&smp.s, &rc.offsets);
-        for (model, acc, vacc) in [
-            (&rc.model, &mut acc_r, &mut vacc_r),
-            (&pc.model, &mut acc_p, &mut vacc_p),
-        ] {
+        joins += truth.windows(2).filter(|w| w[0] != w[1]).count();
+        for (mi, model) in [&pc.model, &rc.model].into_iter().enumerate() {
             let g2 = run(EngineKind::Gpb2, model, &smp.y);
-            *acc += accuracy(
-                &block_labels(g2.switch_marginals.view(), &rc.offsets),
-                &truth,
-            ) / k as f64;
             let vi = run(EngineKind::Viterbi, model, &smp.y);
-            *vacc += accuracy(
-                &path_block_labels(vi.map_path.as_ref().unwrap(), &rc.offsets),
-                &truth,
-            ) / k as f64;
+            let labels = [
+                block_labels(g2.switch_marginals.view(), &rc.offsets),
+                path_block_labels(vi.map_path.as_ref().unwrap(), &rc.offsets),
+            ];
+            for (ei, l) in labels.iter().enumerate() {
+                for (k, c) in accuracy(l, &truth).into_iter().enumerate() {
+                    acc[mi][ei][k].0 += c.0;
+                    acc[mi][ei][k].1 += c.1;
+                }
+            }
         }
     }
-    eprintln!(
-        "splice segmentation accuracy: gpb2 plain {acc_p:.4} reset {acc_r:.4}; \
-         viterbi plain {vacc_p:.4} reset {vacc_r:.4}"
-    );
-    assert!(acc_r >= acc_p, "gpb2: reset {acc_r} < plain {acc_p}");
-    assert!(vacc_r >= vacc_p, "viterbi: reset {vacc_r} < plain {vacc_p}");
+    for (ei, engine) in ["gpb2", "viterbi"].into_iter().enumerate() {
+        let [p, r] = [acc[0][ei], acc[1][ei]];
+        eprintln!(
+            "splices ({joins} joins): {engine} accuracy plain {:.4} reset {:.4}; \
+             within ±4 frames of a join plain {:.4} reset {:.4}",
+            ratio(p[0]),
+            ratio(r[0]),
+            ratio(p[1]),
+            ratio(r[1])
+        );
+        assert!(ratio(r[0]) >= ratio(p[0]), "{engine} overall");
+        assert!(ratio(r[1]) >= ratio(p[1]), "{engine} near joins");
+    }
 }
-
 /// The online filters share the batch engines' step code, resets included.
 #[test]
 fn online_filters_match_batch_with_resets() {
@@ -623,4 +668,26 @@ fn online_filters_match_batch_with_resets() {
     assert_eq!(og1.log_likelihood(), g1.objective);
     assert_eq!(ov.best().1, vi.objective);
     assert_eq!(&ov.map_path(), vi.map_path.as_ref().unwrap());
+}
+
+/// Well-separated regimes (as `engines.rs::viterbi_path_is_exact_map_when_separated`):
+/// on reset composites the Viterbi path is the exact MAP path.
+#[test]
+fn viterbi_path_is_exact_map_on_separated_reset_composites() {
+    let mut crossing = 0;
+    for seed in 0..8u64 {
+        let mut r = rng(500 + seed);
+        let sizes: &[usize] = if seed % 2 == 0 { &[1, 1] } else { &[2, 1] };
+        let mut model = random_reset_composite(&mut r, sizes, 2, 2, 1, 4.0, 0.15).model;
+        if let EmissionSpec::Shared(e) = &mut model.emission {
+            e.r *= 0.05;
+        }
+        let y = model.sample(7, &mut r).y;
+        let ex = run(EngineKind::Exact, &model, &y);
+        let vi = run(EngineKind::Viterbi, &model, &y);
+        assert_eq!(vi.map_path, ex.map_path, "seed {seed}");
+        let path = ex.map_path.unwrap();
+        crossing += path.windows(2).any(|w| model.is_reset(w[0], w[1])) as usize;
+    }
+    assert!(crossing >= 2, "only {crossing} MAP paths change block");
 }
