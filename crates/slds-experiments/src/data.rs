@@ -120,8 +120,16 @@ pub fn load_corpus(source: &DataSource, seed: u64) -> Result<Corpus> {
         }
     };
     let opts = slds_figure::LoadOptions::default();
-    let ds: Dataset = slds_figure::load_dataset(&dir, &opts)
+    let mut ds: Dataset = slds_figure::load_dataset(&dir, &opts)
         .with_context(|| format!("loading motion capture from {}", dir.display()))?;
+    if matches!(source, DataSource::Shipped) {
+        // Name the shipped files relative to the workspace root in reports.
+        for q in &mut ds.sequences {
+            if let Some(name) = Path::new(&q.source).file_name().and_then(|n| n.to_str()) {
+                q.source = format!("{SHIPPED_DIR}/{name}");
+            }
+        }
+    }
     if ds.is_empty() {
         bail!("{}: no sequences", dir.display());
     }

@@ -201,3 +201,132 @@ fn pool_r(models: &mut [SldsModel], seqs: &[Vec<ArrayView2<f64>>]) -> Result<()>
     }
     Ok(())
 }
+
+/// Fits one model per class: independently, or jointly with a tied `R`.
+pub fn fit_classes(
+    key: LearnKey,
+    inits: Vec<SldsModel>,
+    seqs: &[Vec<ArrayView2<f64>>],
+    cfg: &EmConfigChecked,
+) -> Result<Vec<FitResult>> {
+    if key.tied_r {
+        fit_tied_r(inits, seqs, cfg)
+    } else {
+        inits
+            .into_iter()
+            .zip(seqs)
+            .enumerate()
+            .map(|(c, (m0, y))| slds_learn::fit(m0, y, cfg).map_err(|e| anyhow!("class {c}: {e}")))
+            .collect()
+    }
+}
+
+/// The inner cross-validation that chooses the prior strength of one fold
+/// from its training sequences only (never the test splices).
+#[derive(Clone, Debug, Serialize)]
+pub struct PriorCv {
+    /// The setting fitted: `(order, states, engine)`.
+    pub setting: (usize, usize, String),
+    /// Candidate strengths `κ` (pseudo-frames of every prior).
+    pub grid: Vec<f64>,
+    /// Held-out one-step log-likelihood per frame for each candidate (both
+    /// classes, both halves).
+    pub scores: Vec<f64>,
+    /// The chosen strength (the best score; ties: the smaller `κ`).
+    pub chosen: f64,
+}
+
+/// Two-fold cross-validation inside the training set: each class's training
+/// sequences are split into two halves (alternating), the models are learned
+/// on one half with every candidate strength and scored by the GPB2 one-step
+/// predictive log-likelihood of the other half, and the other way round.
+#[allow(clippy::too_many_arguments)]
+pub fn cv_prior_strength(
+    seqs: &[Vec<ArrayView2<f64>>],
+    key: LearnKey,
+    grid: &[f64],
+    setting: (usize, usize, &str),
+    max_iter: usize,
+    base: &PriorStrengths,
+    init: &(dyn Fn(usize, &[ArrayView2<f64>]) -> Result<SldsModel> + Sync),
+) -> Result<PriorCv> {
+    use rayon::prelude::*;
+    let halves: Vec<[Vec<Vec<ArrayView2<f64>>>; 2]> = (0..2)
+        .map(|h| {
+            let pick = |want: usize| -> Vec<Vec<ArrayView2<f64>>> {
+                seqs.iter()
+                    .map(|c| {
+                        c.iter()
+                            .enumerate()
+                            .filter(|(k, _)| k % 2 == want)
+                            .map(|(_, y)| *y)
+                            .collect()
+                    })
+                    .collect()
+            };
+            [pick(h), pick(1 - h)]
+        })
+        .collect();
+    for c in seqs {
+        if c.len() < 2 {
+            return Err(anyhow!(
+                "prior cross-validation needs at least 2 training sequences per class"
+            ));
+        }
+    }
+    let (order, states, en) = setting;
+    let jobs: Vec<(usize, usize)> = (0..grid.len())
+        .flat_map(|g| (0..2).map(move |h| (g, h)))
+        .collect();
+    let scored: Vec<(f64, usize)> = jobs
+        .par_iter()
+        .map(|&(g, h)| -> Result<(f64, usize)> {
+            let [train, test] = &halves[h];
+            let strengths = PriorStrengths {
+                dynamics: grid[g],
+                q: grid[g],
+                r: grid[g],
+                ..*base
+            };
+            let engine = AnyEngine::from_name(en).map_err(|e| anyhow!("{e}"))?;
+            let cfg = em_config(engine, key, max_iter, &strengths)?;
+            let inits: Vec<SldsModel> = train
+                .iter()
+                .enumerate()
+                .map(|(c, y)| init(c, y))
+                .collect::<Result<_>>()?;
+            let fits = fit_classes(key, inits, train, &cfg)?;
+            let mut ll = 0.0;
+            let mut n = 0;
+            for (f, ys) in fits.iter().zip(test) {
+                for y in ys {
+                    let o = crate::diagnose::one_step(&f.model, *y)?;
+                    ll += o.loglik;
+                    n += o.frames;
+                }
+            }
+            Ok((ll, n))
+        })
+        .collect::<Result<_>>()?;
+    let mut scores = vec![0.0; grid.len()];
+    let mut frames = vec![0usize; grid.len()];
+    for (&(g, _), (ll, n)) in jobs.iter().zip(scored) {
+        scores[g] += ll;
+        frames[g] += n;
+    }
+    for (s, n) in scores.iter_mut().zip(&frames) {
+        *s /= (*n).max(1) as f64;
+    }
+    let mut best = 0;
+    for g in 1..grid.len() {
+        if scores[g] > scores[best] {
+            best = g;
+        }
+    }
+    Ok(PriorCv {
+        setting: (order, states, en.to_string()),
+        grid: grid.to_vec(),
+        scores,
+        chosen: grid[best],
+    })
+}

@@ -9,7 +9,10 @@ use crate::data::{
     class_name, class_of, load_corpus, subject_folds, DataSource, Fold, Standardiser,
 };
 use crate::diagnose::{one_step, JoinCounts, OneStep, TraceCheck};
-use crate::learning::{em_config, fit_tied_r, LearnKey, PriorStrengths, Variant, COV_FLOOR};
+use crate::learning::{
+    cv_prior_strength, em_config, fit_classes, LearnKey, PriorCv, PriorStrengths, Variant,
+    COV_FLOOR,
+};
 use crate::splice::{draw_splice, frame_accuracy, mean_std, Splice, SpliceConfig};
 use anyhow::{bail, Context, Result};
 use ndarray::{Array2, ArrayView2, Axis};
@@ -86,8 +89,14 @@ pub struct Plan {
     pub splice_blend: usize,
     /// Frames within this distance of a join count as "near a join".
     pub join_radius: usize,
-    /// Prior strengths of the variants with priors.
+    /// Prior strengths of the variants with priors; the strength `κ` of
+    /// the dynamics, `Q` and `R` priors is chosen per fold from `prior_grid`
+    /// by [`cv_prior_strength`] on the fold's training sequences.
     pub prior: PriorStrengths,
+    /// Candidate prior strengths (pseudo-frames).
+    pub prior_grid: Vec<f64>,
+    /// The `(order, S, engine)` fitted by the prior cross-validation.
+    pub prior_cv_setting: (usize, usize, String),
 }
 
 impl Plan {
@@ -145,6 +154,12 @@ impl Plan {
             splice_blend: sc.blend,
             join_radius: 4,
             prior: PriorStrengths::default(),
+            prior_grid: if quick {
+                vec![1.0, 10.0]
+            } else {
+                vec![0.1, 1.0, 10.0, 100.0]
+            },
+            prior_cv_setting: (2, 2, "gpb2".into()),
         }
     }
 
@@ -339,6 +354,9 @@ pub struct Results {
     pub plan: Plan,
     /// Splits.
     pub folds: Vec<Fold>,
+    /// Per fold: the inner cross-validation of the prior strength (none when
+    /// no variant uses priors).
+    pub prior_cv: Vec<PriorCv>,
     /// Learned models.
     pub learning: Vec<LearnRecord>,
     /// Model differences across engines (default variant).
@@ -367,6 +385,10 @@ struct SldsFit {
     engine: String,
     learn: LearnKey,
     model: SldsModel,
+    /// The same model with each regime's initial state replaced by its
+    /// occupancy distribution on the training sequences (the entry
+    /// distribution of the switch-reset composites).
+    entry: SldsModel,
 }
 
 /// The models of one fold.
@@ -377,9 +399,8 @@ struct FoldModels {
 }
 
 impl FoldModels {
-    fn get(&self, c: usize, order: usize, s: usize, en: &str, learn: LearnKey) -> &SldsModel {
-        &self
-            .slds
+    fn fit(&self, c: usize, order: usize, s: usize, en: &str, learn: LearnKey) -> &SldsFit {
+        self.slds
             .iter()
             .find(|f| {
                 f.class == c
@@ -389,7 +410,10 @@ impl FoldModels {
                     && f.learn == learn
             })
             .expect("fitted")
-            .model
+    }
+
+    fn get(&self, c: usize, order: usize, s: usize, en: &str, learn: LearnKey) -> &SldsModel {
+        &self.fit(c, order, s, en, learn).model
     }
 
     fn hmm(&self, c: usize, s: usize) -> &GaussianHmm {
@@ -470,6 +494,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
     let mut infer_cost: BTreeMap<String, (f64, usize)> = BTreeMap::new();
     let mut synthesis = None;
     let mut tracking = None;
+    let mut prior_cv = Vec::new();
 
     for fold in &folds {
         println!("paper: fold {} — {}", fold.index, fold.note);
@@ -493,7 +518,40 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
             .iter()
             .map(|v| v.iter().map(|a| a.view()).collect())
             .collect();
-        let models = learn_fold(&plan, fold.index, &train_views, args.seed, &mut learning)?;
+        let mut strengths = plan.prior;
+        if let Some(pk) = plan.variants.iter().map(|v| v.learn).find(|k| k.prior) {
+            let (o, st_, en) = &plan.prior_cv_setting;
+            let (o, st_) = (*o, *st_);
+            let init = |c: usize, y: &[ArrayView2<f64>]| -> Result<SldsModel> {
+                initial_model(&plan, fold.index, c, o, st_, y, args.seed)
+            };
+            let cv = cv_prior_strength(
+                &train_views,
+                pk,
+                &plan.prior_grid,
+                (o, st_, en),
+                plan.em_iters,
+                &plan.prior,
+                &init,
+            )
+            .with_context(|| format!("fold {}: prior cross-validation", fold.index))?;
+            println!(
+                "paper:   prior strength {} (held-out one-step log-lik per frame {:?} for {:?})",
+                cv.chosen, cv.scores, cv.grid
+            );
+            strengths.dynamics = cv.chosen;
+            strengths.q = cv.chosen;
+            strengths.r = cv.chosen;
+            prior_cv.push(cv);
+        }
+        let models = learn_fold(
+            &plan,
+            fold.index,
+            &train_views,
+            args.seed,
+            &strengths,
+            &mut learning,
+        )?;
         for c in 0..2 {
             engine_differences(&plan, fold.index, c, &models, default.learn, &mut diffs);
         }
@@ -538,8 +596,23 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
                 for v in &plan.variants {
                     let is_default = v.name == default.name;
                     for en in &plan.engines {
+                        if v.reset && order > 1 && en == "variational" {
+                            // The structured variational engine cannot represent a
+                            // reset of the lagged states (slds-infer variational docs).
+                            continue;
+                        }
                         let get = |c: usize| models.get(c, order, s, en, v.learn);
-                        let comp = compose_variant(&[get(0), get(1)], plan.eps, v)?;
+                        // Switch-reset composites enter a block through its occupancy
+                        // distribution (slds_learn::occupancy), not its trial-start state.
+                        let part = |c: usize| {
+                            let f = models.fit(c, order, s, en, v.learn);
+                            if v.reset {
+                                &f.entry
+                            } else {
+                                &f.model
+                            }
+                        };
+                        let comp = compose_variant(&[part(0), part(1)], plan.eps, v)?;
                         let eng = engine(en)?;
                         let results: Vec<(Vec<usize>, Vec<f64>, f64)> = splices
                             .par_iter()
@@ -770,6 +843,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
         quick: args.quick,
         plan,
         folds,
+        prior_cv,
         learning,
         engine_differences: diffs,
         classification,
@@ -950,6 +1024,7 @@ fn learn_fold(
     fold: usize,
     seqs: &[Vec<ArrayView2<f64>>],
     seed: u64,
+    strengths: &PriorStrengths,
     records: &mut Vec<LearnRecord>,
 ) -> Result<FoldModels> {
     let mut hmm = Vec::new();
@@ -1012,35 +1087,27 @@ fn learn_fold(
         .map(|(key, order, s, en)| -> Result<_> {
             let (key, order, s) = (*key, *order, *s);
             let t = Instant::now();
-            let cfg = em_config(engine(en)?, key, plan.em_iters, &plan.prior)?;
+            let cfg = em_config(engine(en)?, key, plan.em_iters, strengths)?;
             let inits: Vec<SldsModel> = (0..seqs.len())
                 .map(|c| initial_model(plan, fold, c, order, s, &seqs[c], seed))
                 .collect::<Result<_>>()?;
-            let fits: Vec<FitResult> = if key.tied_r {
-                fit_tied_r(inits, seqs, &cfg).map_err(|e| {
-                    anyhow::anyhow!("fold {fold} SLDS{order} S={s} tied-R EM ({en}): {e}")
-                })?
-            } else {
-                inits
-                    .into_iter()
-                    .zip(seqs)
-                    .enumerate()
-                    .map(|(c, (m0, y))| {
-                        fit(m0, y, &cfg).map_err(|e| {
-                            anyhow::anyhow!(
-                                "fold {fold} {} SLDS{order} S={s} EM ({en}): {e}",
-                                class_name(c)
-                            )
-                        })
-                    })
-                    .collect::<Result<_>>()?
-            };
+            let fits: Vec<FitResult> = fit_classes(key, inits, seqs, &cfg)
+                .with_context(|| format!("fold {fold} SLDS{order} S={s} EM ({en}, {key:?})"))?;
             let secs = t.elapsed().as_secs_f64() / fits.len() as f64;
-            Ok(fits
-                .into_iter()
+            fits.into_iter()
                 .enumerate()
-                .map(|(c, r)| {
+                .map(|(c, r)| -> Result<_> {
                     let rec = learn_record(fold, c, order, s, en, key, seqs[c].len(), &r, secs);
+                    let occ = slds_learn::occupancy_states(
+                        &r.model,
+                        &seqs[c],
+                        &engine("gpb2")?,
+                        COV_FLOOR,
+                        1e-6,
+                    )
+                    .with_context(|| format!("fold {fold} SLDS{order} S={s}: occupancy"))?;
+                    let mut entry = r.model.clone();
+                    entry.initial = occ.states;
                     let fit = SldsFit {
                         class: c,
                         order,
@@ -1048,10 +1115,11 @@ fn learn_fold(
                         engine: en.clone(),
                         learn: key,
                         model: r.model,
+                        entry,
                     };
-                    (rec, fit)
+                    Ok((rec, fit))
                 })
-                .collect())
+                .collect::<Result<Vec<_>>>()
         })
         .collect::<Result<Vec<_>>>()?;
     let mut slds = Vec::new();

@@ -304,6 +304,7 @@ fn ablation(s: &mut String, r: &Results) {
     let p = &r.plan;
     let _ = writeln!(s, "\n## Ablation: what each learning change buys\n");
     let _ = writeln!(s, "Mean frame accuracy over all splices; in brackets the accuracy on the frames within ±{} of a join / on the interior frames, and the share of all errors that are walk frames labelled jog. The HMM row is the same in every variant. The main tables above use the variant **{}**.\n", p.join_radius, p.default_variant);
+    let _ = writeln!(s, "Switch-reset composites enter a block through each regime's occupancy distribution on the training sequences (the posterior mean and covariance of the stacked state while the regime is active, `slds_learn::occupancy_states`), not through the learned trial-start state: mocap trials start from standing, and a reset into a standing pose in mid-stride is all but impossible. The structured variational engine does not support resets at order 2 (a reset redraws the lagged states, which its un-stacked Gaussian chain cannot represent): those cells are —.\n");
     let _ = writeln!(
         s,
         "Variants: {}.\n",

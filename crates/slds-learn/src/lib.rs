@@ -50,6 +50,7 @@ mod error;
 pub mod init;
 mod linalg;
 mod mstep;
+pub mod occupancy;
 pub mod persist;
 pub mod prior;
 pub mod stable;
@@ -62,6 +63,7 @@ pub use em::{
 pub use error::LearnError;
 pub use init::{fit_with_restarts, init_from_hmm, InitConfig, InitReport, RestartResult};
 pub use mstep::{Kept, KeptParam};
+pub use occupancy::{occupancy_states, Occupancy};
 pub use persist::{load_model, save_model, Block, ModelFile};
 pub use prior::{DynamicsPrior, PriorMean, QPriorScale, ResolvedPrior};
 pub use stable::{StableHow, StableOptions, StableReport};
