@@ -869,3 +869,65 @@ fn bad_arguments_exit_2_with_one_line() {
         Some(&out),
     );
 }
+
+/// Issue 13 options: the spectral-radius bound holds in the written model, the
+/// priors run, and bad values are one-line errors naming the flag.
+#[test]
+fn fit_with_stability_bound_and_priors() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("m.json");
+    ok(slds()
+        .arg("fit")
+        .arg(fixture("two_regime.csv"))
+        .args([
+            "--regimes",
+            "2",
+            "--iters",
+            "5",
+            "--max-spectral-radius",
+            "0.3",
+            "--prior-strength",
+            "5",
+            "--prior-mean",
+            "pooled",
+            "--q-prior-strength",
+            "2",
+            "--r-prior-strength",
+            "3",
+            "--sticky",
+            "2",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&model));
+    let info: Value =
+        serde_json::from_str(&ok(slds().arg("info").arg(&model).arg("--json"))).unwrap();
+    let radii: Vec<f64> = info["spectral_radius"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(radii.len(), 2);
+    assert!(radii.iter().all(|r| *r <= 0.3), "{radii:?}");
+    let out = dir.path().join("bad.json");
+    for (args, needle) in [
+        (&["--max-spectral-radius", "0"][..], "--max-spectral-radius"),
+        (&["--max-spectral-radius", "NaN"][..], "--max-spectral-radius"),
+        (&["--prior-strength=-1"][..], "--prior-strength"),
+        (&["--sticky", "inf"][..], "--sticky"),
+        (&["--r-prior-strength=-2"][..], "--r-prior-strength"),
+        (&["--prior-mean", "pooled"][..], "--prior-strength"),
+    ] {
+        fails(
+            slds()
+                .arg("fit")
+                .arg(fixture("two_regime.csv"))
+                .args(args)
+                .arg("--out")
+                .arg(&out),
+            &[needle],
+            Some(&out),
+        );
+    }
+}

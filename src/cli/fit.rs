@@ -20,7 +20,13 @@ Initialisation as in the paper: a Gaussian-output HMM (k-means++ seeded) labels 
 then least squares per regime gives A_i, b_i, Q_i (state = observation, C = I, N = M). EM then \
 refines the parameters with the chosen E-step engine. --fix names parameter groups held \
 fixed: a, b, q, z, pi0, init, c, d, r (default c,d: the state is the observation; `none` \
-learns everything). A progress bar is drawn when stderr is a terminal."
+learns everything). A progress bar is drawn when stderr is a terminal.\n\n\
+Stable dynamics and priors (issue 13; all off by default): --max-spectral-radius bounds every \
+regime's spectral radius (a generalised M-step, EM stays monotone); --prior-strength, \
+--q-prior-strength, --r-prior-strength and --sticky turn EM into MAP-EM with conjugate priors \
+(matrix-normal inverse-Wishart on A_i, b_i, Q_i; inverse-Wishart on R; sticky Dirichlet on Z), \
+whose data-dependent parts are fixed from the first E-step. Example: --max-spectral-radius \
+0.999 --prior-strength 10 --prior-mean pooled --sticky 5."
 )]
 pub struct FitArgs {
     /// Training sequences (CSV or NPY, T × M each; same M).
@@ -59,12 +65,117 @@ pub struct FitArgs {
     /// Eigenvalue floor of the estimated covariances.
     #[arg(long, default_value_t = 1e-6)]
     pub cov_floor: f64,
+    // ---- issue 13: stable dynamics and priors (all off by default) ----
+    #[command(flatten)]
+    pub stable_prior: StablePriorArgs,
     /// Never draw a progress bar.
     #[arg(long)]
     pub quiet: bool,
     /// Output model file (`.json` = JSON, else bincode).
     #[arg(long, short)]
     pub out: PathBuf,
+}
+
+/// Stable dynamics and conjugate priors (MAP-EM); all off by default.
+#[derive(clap::Args, Debug, Default)]
+pub struct StablePriorArgs {
+    /// Bound R > 0 on the spectral radius of every regime's dynamics (the companion
+    /// matrix for order > 1), enforced in each M-step by constraint generation
+    /// (Siddiqi et al. 2007): the least-squares solution when it is within the
+    /// bound, the constrained optimum otherwise [default: no bound].
+    #[arg(long, value_name = "R")]
+    pub max_spectral_radius: Option<f64>,
+    /// Strength κ ≥ 0 (pseudo-frames) of the matrix-normal prior on [A_i b_i]:
+    /// precision K0 = κ·diag(pooled S_x̄x̄)/W, mean --prior-mean; 0 = no prior.
+    #[arg(long, value_name = "KAPPA", default_value_t = 0.0)]
+    pub prior_strength: f64,
+    /// Mean of the dynamics prior: zero, pooled (the least-squares fit of all
+    /// regimes together) or random-walk (A_1 = I) [default: zero].
+    #[arg(long, value_enum, value_name = "MEAN")]
+    pub prior_mean: Option<PriorMeanArg>,
+    /// Strength ν0 ≥ 0 (pseudo-frames) of the inverse-Wishart prior on each Q_i,
+    /// whose mode is --q-prior-scale; 0 = none.
+    #[arg(long, value_name = "NU", default_value_t = 0.0)]
+    pub q_prior_strength: f64,
+    /// Mode of the Q_i prior: pooled (the pooled least-squares residual
+    /// covariance) or identity [default: pooled].
+    #[arg(long, value_enum, value_name = "SCALE")]
+    pub q_prior_scale: Option<QScaleArg>,
+    /// Strength ν_R ≥ 0 (pseudo-frames) of the inverse-Wishart prior on R,
+    /// centred on the initial R; 0 = none.
+    #[arg(long, value_name = "NU", default_value_t = 0.0)]
+    pub r_prior_strength: f64,
+    /// Sticky Dirichlet prior on Z (Fox et al. 2011): κ ≥ 0 added to the
+    /// expected self-transition counts; 0 = none.
+    #[arg(long, value_name = "KAPPA", default_value_t = 0.0)]
+    pub sticky: f64,
+}
+
+/// `--prior-mean` values.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PriorMeanArg {
+    /// M0 = 0.
+    Zero,
+    /// The pooled least-squares solution.
+    Pooled,
+    /// A_1 = I, other lags and bias 0.
+    RandomWalk,
+}
+
+/// `--q-prior-scale` values.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QScaleArg {
+    /// The pooled least-squares residual covariance.
+    Pooled,
+    /// The identity.
+    Identity,
+}
+
+impl StablePriorArgs {
+    /// Adds the options to `em`, with errors naming the flags.
+    fn apply(&self, mut em: EmConfig) -> Result<EmConfig> {
+        use slds::learn::{DynamicsPrior, PriorMean, QPriorScale};
+        let nonneg = |flag: &str, v: f64| -> Result<()> {
+            if !(v.is_finite() && v >= 0.0) {
+                bail!("{flag} must be a finite number >= 0, got {v}");
+            }
+            Ok(())
+        };
+        if let Some(r) = self.max_spectral_radius {
+            if !(r.is_finite() && r > 0.0) {
+                bail!("--max-spectral-radius must be a finite number > 0, got {r}");
+            }
+            em = em.max_spectral_radius(r);
+        }
+        nonneg("--prior-strength", self.prior_strength)?;
+        nonneg("--q-prior-strength", self.q_prior_strength)?;
+        nonneg("--r-prior-strength", self.r_prior_strength)?;
+        nonneg("--sticky", self.sticky)?;
+        if self.prior_strength > 0.0 || self.q_prior_strength > 0.0 {
+            em = em.dynamics_prior(DynamicsPrior {
+                strength: self.prior_strength,
+                mean: match self.prior_mean.unwrap_or(PriorMeanArg::Zero) {
+                    PriorMeanArg::Zero => PriorMean::Zero,
+                    PriorMeanArg::Pooled => PriorMean::Pooled,
+                    PriorMeanArg::RandomWalk => PriorMean::RandomWalk,
+                },
+                q_strength: self.q_prior_strength,
+                q_scale: match self.q_prior_scale.unwrap_or(QScaleArg::Pooled) {
+                    QScaleArg::Pooled => QPriorScale::Pooled,
+                    QScaleArg::Identity => QPriorScale::Identity,
+                },
+            });
+        }
+        if self.prior_mean.is_some() && self.prior_strength == 0.0 {
+            bail!("--prior-mean needs --prior-strength > 0");
+        }
+        if self.q_prior_scale.is_some() && self.q_prior_strength == 0.0 {
+            bail!("--q-prior-scale needs --q-prior-strength > 0");
+        }
+        Ok(em
+            .r_prior_strength(self.r_prior_strength)
+            .sticky(self.sticky))
+    }
 }
 
 fn parse_fixed(names: &[String]) -> Result<FixedParams> {
@@ -143,7 +254,9 @@ pub fn run(a: FitArgs) -> Result<()> {
     init.seed = a.seed;
     init.ridge = a.ridge;
     init.cov_floor = a.cov_floor;
-    let em = EmConfig::new(engine)
+    let em = a
+        .stable_prior
+        .apply(EmConfig::new(engine))?
         .max_iter(a.iters)
         .tol(a.tol)
         .fixed(fixed)

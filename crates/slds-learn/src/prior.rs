@@ -18,7 +18,8 @@
 //!               −((ν0 + N + 1)/2) log|Q| − ½ tr(Ψ0 Q⁻¹)           (IW part only if ν0 > 0)
 //! ```
 //!
-//! where `k` is the number of columns of `F` the prior covers: the `N·p` columns
+//! where `k` is the number of columns of `F` the prior covers (0 when `κ = 0`,
+//! i.e. no matrix-normal factor): the `N·p` columns
 //! of `A_i`, plus the bias column when the bias is learned
 //! ([`crate::EmConfig::learn_bias`]; otherwise `b_i` is a constant of the model
 //! and its column has `K0 = 0`). With `W = W_i`, `G = S_xx̄`, `H = S_x̄x̄`, the
@@ -108,11 +109,13 @@ pub enum QPriorScale {
 /// Matrix-normal inverse-Wishart prior on the dynamics (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DynamicsPrior {
-    /// `κ > 0`: pseudo-frames of the matrix-normal prior on `[A_i b_i]`.
+    /// `κ ≥ 0`: pseudo-frames of the matrix-normal prior on `[A_i b_i]`
+    /// (0 = none: only the inverse-Wishart prior on `Q_i`).
     pub strength: f64,
     /// The prior mean.
     pub mean: PriorMean,
     /// `ν0 ≥ 0`: pseudo-frames of the inverse-Wishart prior on `Q_i` (0 = none).
+    /// At least one of `strength`, `q_strength` must be positive.
     pub q_strength: f64,
     /// The mode of the inverse-Wishart prior on `Q_i`.
     pub q_scale: QPriorScale,
@@ -130,16 +133,22 @@ impl DynamicsPrior {
     }
 
     pub(crate) fn check(&self) -> Result<(), LearnError> {
-        if !(self.strength.is_finite() && self.strength > 0.0) {
+        if !(self.strength.is_finite() && self.strength >= 0.0) {
             return Err(LearnError::config(
                 "dynamics_prior.strength",
-                format!("must be finite and > 0, got {}", self.strength),
+                format!("must be finite and >= 0, got {}", self.strength),
             ));
         }
         if !(self.q_strength.is_finite() && self.q_strength >= 0.0) {
             return Err(LearnError::config(
                 "dynamics_prior.q_strength",
                 format!("must be finite and >= 0, got {}", self.q_strength),
+            ));
+        }
+        if self.strength == 0.0 && self.q_strength == 0.0 {
+            return Err(LearnError::config(
+                "dynamics_prior",
+                "strength and q_strength are both 0; use no prior (None) instead",
             ));
         }
         Ok(())
@@ -283,7 +292,8 @@ pub(crate) fn resolve(
             Some(ResolvedDynamicsPrior {
                 m0,
                 k0,
-                columns: kf,
+                // the matrix-normal factor (and its |Q|^(−k/2)) only when κ > 0
+                columns: if dp.strength > 0.0 { kf } else { 0 },
                 nu0,
                 psi0,
             })

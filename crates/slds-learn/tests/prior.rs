@@ -311,19 +311,19 @@ fn resolved_prior_matches_its_definition() {
 /// differences) and every perturbed point is lower.
 #[test]
 fn map_m_step_is_a_numerical_maximum() {
-    for (seed, order, mean, q_scale) in [
-        (2, 1, PriorMean::Pooled, QPriorScale::Pooled),
-        (3, 2, PriorMean::Zero, QPriorScale::Identity),
-        (4, 1, PriorMean::RandomWalk, QPriorScale::Pooled),
+    for (seed, order, mean, q_scale, strength) in [
+        (2, 1, PriorMean::Pooled, QPriorScale::Pooled, 4.0),
+        (3, 2, PriorMean::Zero, QPriorScale::Identity, 4.0),
+        (4, 1, PriorMean::RandomWalk, QPriorScale::Pooled, 4.0),
+        (9, 1, PriorMean::Zero, QPriorScale::Pooled, 0.0), // inverse-Wishart on Q only
     ] {
         let (start, data) = setup(seed, order);
         let views: Vec<_> = data.iter().map(|y| y.view()).collect();
-        let res = fit(
-            start.clone(),
-            &views,
-            &map_config(mean, q_scale).max_iter(1).check().unwrap(),
-        )
-        .unwrap();
+        let mut cfg = map_config(mean, q_scale).max_iter(1);
+        if let Some(p) = &mut cfg.dynamics_prior {
+            p.strength = strength;
+        }
+        let res = fit(start.clone(), &views, &cfg.check().unwrap()).unwrap();
         let ex = expect(&start, &data);
         let obj = |m: &SldsModel| q_function(&ex, m) + log_prior_oracle(&res.prior, m);
         let best = obj(&res.model);
@@ -458,11 +458,21 @@ fn bad_prior_values_are_typed_errors() {
             }
         }
     }
-    // strength 0 of the dynamics prior is rejected (use `None` for no prior)
-    assert!(base()
-        .dynamics_prior(DynamicsPrior::new(0.0, PriorMean::Zero))
-        .check()
-        .is_err());
+    // both strengths 0 is rejected (use `None` for no prior); a Q-only prior is fine
+    assert!(matches!(
+        base()
+            .dynamics_prior(DynamicsPrior::new(0.0, PriorMean::Zero))
+            .check(),
+        Err(LearnError::InvalidConfig {
+            param: "dynamics_prior",
+            ..
+        })
+    ));
+    let q_only = DynamicsPrior {
+        q_strength: 2.0,
+        ..DynamicsPrior::new(0.0, PriorMean::Zero)
+    };
+    assert!(base().dynamics_prior(q_only).check().is_ok());
 }
 
 /// MAP-EM with the spectral-radius bound active: still monotone (the bound's
