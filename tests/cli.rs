@@ -913,7 +913,10 @@ fn fit_with_stability_bound_and_priors() {
     let out = dir.path().join("bad.json");
     for (args, needle) in [
         (&["--max-spectral-radius", "0"][..], "--max-spectral-radius"),
-        (&["--max-spectral-radius", "NaN"][..], "--max-spectral-radius"),
+        (
+            &["--max-spectral-radius", "NaN"][..],
+            "--max-spectral-radius",
+        ),
         (&["--prior-strength=-1"][..], "--prior-strength"),
         (&["--sticky", "inf"][..], "--sticky"),
         (&["--r-prior-strength=-2"][..], "--r-prior-strength"),

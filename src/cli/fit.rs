@@ -82,7 +82,8 @@ pub struct StablePriorArgs {
     /// Bound R > 0 on the spectral radius of every regime's dynamics (the companion
     /// matrix for order > 1), enforced in each M-step by constraint generation
     /// (Siddiqi et al. 2007): the least-squares solution when it is within the
-    /// bound, the constrained optimum otherwise [default: no bound].
+    /// bound, the constrained optimum otherwise (which lands at R·(1 − 1e-4))
+    /// [default: no bound].
     #[arg(long, value_name = "R")]
     pub max_spectral_radius: Option<f64>,
     /// Strength κ ≥ 0 (pseudo-frames) of the matrix-normal prior on [A_i b_i]:

@@ -128,7 +128,8 @@ pub struct EmConfig {
     pub checkpoint: Option<PathBuf>,
     // ---- issue 13: stable dynamics and priors (all off by default) ----
     /// Bound `ρ_max > 0` on the spectral radius of each regime's companion
-    /// matrix (default `None` = unconstrained); see [`crate::stable`].
+    /// matrix (default `None` = unconstrained), with the options of
+    /// [`StableOptions::new`] (margin `1e-4 ρ_max`); see [`crate::stable`].
     #[serde(default)]
     pub max_spectral_radius: Option<f64>,
     /// Matrix-normal inverse-Wishart prior on `(A_i, b_i, Q_i)` (default none);

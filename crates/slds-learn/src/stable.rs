@@ -104,7 +104,8 @@ use crate::LearnError;
 pub struct StableOptions {
     /// The bound `ρ_max > 0` on the spectral radius of the companion matrix.
     pub max_radius: f64,
-    /// The linearised constraints aim at `ρ_max − margin` (default `1e-3`;
+    /// The linearised constraints and the retraction aim at `ρ_max − margin`
+    /// (default `1e-4 ρ_max`;
     /// `0 ≤ margin < ρ_max`), so that iterates land strictly inside the bound.
     pub margin: f64,
     /// Maximum rounds of constraint generation (default 50).
@@ -112,11 +113,11 @@ pub struct StableOptions {
 }
 
 impl StableOptions {
-    /// Bound `max_radius`, margin `1e-3` (or `max_radius / 10` if smaller), 50 rounds.
+    /// Bound `max_radius`, margin `1e-4 · max_radius`, 50 rounds.
     pub fn new(max_radius: f64) -> Self {
         StableOptions {
             max_radius,
-            margin: 1e-3_f64.min(max_radius / 10.0),
+            margin: 1e-4 * max_radius,
             max_iter: 50,
         }
     }
@@ -677,4 +678,72 @@ pub fn radius_gradients(a: ArrayView2<f64>) -> Result<Vec<(c64, Array2<f64>)>, L
         .into_iter()
         .map(|(l, c)| (l, c.c))
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The dual solver against enumeration of every active set (K positive definite:
+    /// the unique KKT point is the minimiser).
+    #[test]
+    fn dual_nnqp_matches_active_set_enumeration() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        for trial in 0..200 {
+            let m = 1 + trial % 6;
+            let x: Vec<f64> = (0..m * (m + 2))
+                .map(|_| rng.random::<f64>() - 0.5)
+                .collect();
+            // K = XᵀX / (m + 2) + 0.01 I (PD), e random
+            let mut k = vec![0.0; m * m];
+            for a in 0..m {
+                for b in 0..m {
+                    k[a * m + b] = (0..m + 2).map(|r| x[r * m + a] * x[r * m + b]).sum::<f64>()
+                        / (m + 2) as f64
+                        + if a == b { 0.01 } else { 0.0 };
+                }
+            }
+            let e: Vec<f64> = (0..m).map(|_| rng.random::<f64>() - 0.6).collect();
+            let mu = dual_nnqp(&k, &e, m).expect("converged");
+            let obj = |mu: &[f64]| -> f64 {
+                let mut v = 0.0;
+                for a in 0..m {
+                    v += e[a] * mu[a];
+                    for b in 0..m {
+                        v += 0.5 * mu[a] * k[a * m + b] * mu[b];
+                    }
+                }
+                v
+            };
+            let mut best = f64::INFINITY;
+            for mask in 0u32..(1 << m) {
+                let act: Vec<usize> = (0..m).filter(|j| mask & (1 << j) != 0).collect();
+                let na = act.len();
+                let mut cand = vec![0.0; m];
+                if na > 0 {
+                    let ka: Vec<f64> = act
+                        .iter()
+                        .flat_map(|&a| act.iter().map(move |&b| (a, b)))
+                        .map(|(a, b)| k[a * m + b])
+                        .collect();
+                    let rhs: Vec<f64> = act.iter().map(|&j| -e[j]).collect();
+                    let sol = solve_right_spd(&rhs, 1, &ka, na).unwrap();
+                    if sol.iter().any(|v| *v < 0.0) {
+                        continue;
+                    }
+                    for (i, &j) in act.iter().enumerate() {
+                        cand[j] = sol[i];
+                    }
+                }
+                best = best.min(obj(&cand));
+            }
+            let got = obj(&mu);
+            assert!(mu.iter().all(|v| *v >= 0.0));
+            assert!(
+                (got - best).abs() <= 1e-10 * best.abs().max(1e-12),
+                "trial {trial}, m = {m}: {got} vs enumeration {best}"
+            );
+        }
+    }
 }

@@ -164,6 +164,7 @@ fn constrained_solution_beats_every_stable_candidate() {
         (12, 3, 2, false, 1.2),
         (13, 1, 2, true, 1.5),
         (14, 4, 2, true, 1.1),
+        (15, 8, 2, true, 1.1),
     ] {
         let cs = unstable_case(seed, n, p, bias, rho);
         let opts = StableOptions::new(1.0);
@@ -417,11 +418,13 @@ fn assert_monotone(v: &[f64], what: &str) {
 /// engine (S = 2, short sequences) and S = 1 (every engine is exact).
 #[test]
 fn em_with_active_bound_is_monotone() {
-    for (s, eng, t, p, seed) in [
-        (2, "exact", 9, 1, 60),
-        (2, "exact", 8, 2, 61),
-        (1, "gpb2", 60, 2, 62),
-        (1, "exact", 60, 1, 63),
+    for (s, eng, t, p, seed, bias) in [
+        (2, "exact", 9, 1, 60, true),
+        (2, "exact", 8, 2, 61, true),
+        (2, "exact", 8, 2, 64, false), // the paper's setting: b_i fixed, A_i alone constrained
+        (1, "gpb2", 60, 2, 62, true),
+        (1, "exact", 60, 1, 63, true),
+        (1, "variational", 60, 2, 65, false),
     ] {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut truth = random_model(&mut rng, s, 2, 2, p, 2.0);
@@ -434,10 +437,17 @@ fn em_with_active_bound_is_monotone() {
         let views: Vec<_> = data.iter().map(|y| y.view()).collect();
         let mut start = random_model(&mut rng, s, 2, 2, p, 1.0);
         stabilise(&mut start, 0.9);
+        if !bias {
+            // b_i is held: give it the true values, so that the LS A_i approach the truth's radius
+            for (d, t) in start.dynamics.iter_mut().zip(&truth.dynamics) {
+                d.b = t.b.clone();
+            }
+        }
         let cfg = EmConfig::new(AnyEngine::from_name(eng).unwrap())
             .max_iter(12)
             .tol(0.0)
             .max_spectral_radius(0.9)
+            .learn_bias(bias)
             .check()
             .unwrap();
         let res = fit(start, &views, &cfg).unwrap();
@@ -454,7 +464,7 @@ fn em_with_active_bound_is_monotone() {
             .flat_map(|r| r.stable.iter().map(|x| x.iterations))
             .collect();
         println!(
-            "S = {s}, {eng}, p = {p}: objective {:.4} -> {:.4}, bound active in {active} M-steps, \
+            "S = {s}, {eng}, p = {p}, bias {bias}: objective {:.4} -> {:.4}, bound active in {active} M-steps, \
              rounds {rounds:?}",
             obj[0],
             obj[obj.len() - 1]
