@@ -88,9 +88,18 @@
 //! the cheapest of `retract(F_b + t (F_qp − F_b))` over `t = 1, ½, …, 2⁻¹⁰`,
 //! where `retract` applies the eigenvalue scaling above (to `ρ_max − margin`)
 //! when the radius exceeds `ρ_max − margin`; repeat while the cost falls by
-//! more than `1e-12` relative (at most `max_iter` rounds). Every accepted point
-//! is feasible and cheaper than the previous best, so the safeguard's
-//! guarantees are kept.
+//! more than `1e-12` relative (at most `max_iter` rounds); the largest
+//! feasible step along the segment without retraction (bisection) is a further
+//! candidate. Every accepted point is feasible and cheaper than the previous
+//! best, so the safeguard's guarantees are kept.
+//!
+//! **Limitation.** Where eigenvalues coalesce on the bound the radius is not
+//! differentiable (it grows like `√t` along some directions, and the
+//! eigenvector formula above breaks down: such eigenvalues are skipped), and
+//! the refinement can stall short of the constrained optimum; the result is
+//! then the best feasible point found (often the previous model's `F`,
+//! reported as [`StableHow::Previous`]): still a GEM step, never worse than
+//! the previous model, but not the constrained maximiser.
 
 use ndarray::{s, Array2, ArrayView2};
 use ndarray_linalg::{c64, Eig, EigVals};
@@ -624,6 +633,30 @@ pub fn constrain(
                 }
             }
             t *= 0.5;
+        }
+        // Without retraction: the largest feasible step along the segment
+        // (bisection; useful where eigenvalues coalesce and the radius grows like √t),
+        // when the retracted steps gave nothing.
+        let stalled = round_best
+            .as_ref()
+            .is_none_or(|b| !(b.0 < cb * (1.0 - 1e-12)));
+        if stalled && pb.radius(&(&fb + &delta))? > target {
+            let (mut lo, mut hi) = (0.0_f64, 1.0_f64);
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if pb.radius(&(&fb + &(&delta * mid)))? <= target {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            if lo > 0.0 {
+                let g = &fb + &(&delta * lo);
+                let cg = pb.cost(&g);
+                if round_best.as_ref().is_none_or(|b| cg < b.0) {
+                    round_best = Some((cg, g));
+                }
+            }
         }
         match round_best {
             Some((cg, g)) if cg < cb * (1.0 - 1e-12) => {
