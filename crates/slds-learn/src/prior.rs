@@ -326,16 +326,18 @@ pub(crate) fn resolve(
     })
 }
 
-/// `(log|S|, S⁻¹)` of an SPD matrix by Cholesky; `None` if not SPD.
-fn logdet_inv(s: &Array2<f64>) -> Option<(f64, Array2<f64>)> {
+/// `−(c/2) log|S| − ½ tr(X S⁻¹)` for SPD `S` (Cholesky: the log-determinant
+/// from the factor's diagonal, the trace by a solve); `None` if `S` is not SPD.
+fn iw_kernel(c: f64, s: &Array2<f64>, x: &Array2<f64>) -> Option<f64> {
     let n = s.nrows();
-    let v: Vec<f64> = s.iter().copied().collect();
+    let sv: Vec<f64> = s.iter().copied().collect();
     let mut l = vec![0.0; n * n];
-    slds_gauss::dense::cholesky_slice(&v, n, &mut l).ok()?;
+    slds_gauss::dense::cholesky_slice(&sv, n, &mut l).ok()?;
     let logdet = 2.0 * (0..n).map(|i| l[i * n + i].ln()).sum::<f64>();
-    let eye: Vec<f64> = Array2::<f64>::eye(n).iter().copied().collect();
-    let inv = solve_right_spd(&eye, n, &v, n).ok()?;
-    Some((logdet, Array2::from_shape_vec((n, n), inv).expect("shape")))
+    let xv: Vec<f64> = x.iter().copied().collect();
+    let xs = solve_right_spd(&xv, n, &sv, n).ok()?;
+    let tr: f64 = (0..n).map(|i| xs[i * n + i]).sum();
+    Some(-0.5 * c * logdet - 0.5 * tr)
 }
 
 /// `log p(θ)` of `model` under `prior`, dropping the terms that do not depend
@@ -347,9 +349,6 @@ pub fn log_prior(prior: &ResolvedPrior, model: &SldsModel) -> f64 {
     let pd = model.stacked_dim();
     if let Some(dp) = &prior.dynamics {
         for dy in &model.dynamics {
-            let Some((logdet, qinv)) = logdet_inv(&dy.q) else {
-                return f64::NEG_INFINITY;
-            };
             // (F − M0) K0 (F − M0)ᵀ
             let mut d = -&dp.m0;
             for r in 0..n {
@@ -360,15 +359,18 @@ pub fn log_prior(prior: &ResolvedPrior, model: &SldsModel) -> f64 {
             }
             let dk = &d * &dp.k0.view().insert_axis(Axis(0));
             let s = dk.dot(&d.t()) + &dp.psi0;
-            lp += -0.5 * dp.q_count(n) * logdet - 0.5 * (&qinv * &s).sum();
+            let Some(v) = iw_kernel(dp.q_count(n), &dy.q, &s) else {
+                return f64::NEG_INFINITY;
+            };
+            lp += v;
         }
     }
     if let (Some((nu, psi)), EmissionSpec::Shared(e)) = (&prior.r, &model.emission) {
         let m = e.r.nrows();
-        let Some((logdet, rinv)) = logdet_inv(&e.r) else {
+        let Some(v) = iw_kernel(nu + m as f64 + 1.0, &e.r, psi) else {
             return f64::NEG_INFINITY;
         };
-        lp += -0.5 * (nu + m as f64 + 1.0) * logdet - 0.5 * (&rinv * psi).sum();
+        lp += v;
     }
     let z = model.chain.transition();
     let s = z.nrows();
