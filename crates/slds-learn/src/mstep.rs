@@ -195,17 +195,18 @@ pub(crate) fn m_step(
             // Spectral-radius bound (a GEM step at the previous Q_i, see `crate::stable`).
             if let (Some(opts), Some((hf, kf))) = (&stable_opts, &h_free) {
                 let kf = *kf;
-                let take = |src: &dyn Fn(usize, usize) -> f64| {
-                    Array2::from_shape_fn((n, kf), |(r, q)| src(r, q))
-                };
-                let f_star = take(&|r, q| f[r * k1 + q]);
-                let prev = take(&|r, q| {
-                    if q < pdim {
-                        old.a[[r, q]]
-                    } else {
-                        old.b[r]
-                    }
-                });
+                let f_star = Array2::from_shape_fn((n, kf), |(r, q)| f[r * k1 + q]);
+                let prev =
+                    Array2::from_shape_fn(
+                        (n, kf),
+                        |(r, q)| {
+                            if q < pdim {
+                                old.a[[r, q]]
+                            } else {
+                                old.b[r]
+                            }
+                        },
+                    );
                 let hm = mat_of(hf, kf, kf);
                 let (fc, mut rep) =
                     constrain(&f_star, &hm, &old.q, model.order(), Some(&prev), opts).map_err(
@@ -217,6 +218,9 @@ pub(crate) fn m_step(
                                     pivot,
                                 }
                             }
+                            LearnError::InvalidData { reason } => LearnError::InvalidData {
+                                reason: format!("regime {i}: {reason}"),
+                            },
                             other => other,
                         },
                     )?;
