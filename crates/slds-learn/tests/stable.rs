@@ -503,3 +503,49 @@ fn bad_bounds_are_typed_errors() {
         Err(LearnError::InvalidData { .. })
     ));
 }
+
+/// With the bound and the priors on, the fit does not depend on the number of
+/// rayon threads (the M-step, bound included, runs once on the reduced statistics).
+#[test]
+fn bounded_map_fit_is_thread_count_independent() {
+    let mut rng = ChaCha8Rng::seed_from_u64(80);
+    let mut truth = random_model(&mut rng, 2, 2, 2, 2, 2.0);
+    for dy in &mut truth.dynamics {
+        let r = spectral_radius(dy.a.view()).unwrap();
+        dy.a = scale_lags(&dy.a, 2, 1.05 / r);
+    }
+    let data: Vec<Array2<f64>> = (0..5).map(|_| truth.sample(30, &mut rng).y).collect();
+    let views: Vec<_> = data.iter().map(|y| y.view()).collect();
+    let start = random_model(&mut rng, 2, 2, 2, 2, 1.0);
+    let cfg = EmConfig::new(AnyEngine::from_name("gpb2").unwrap())
+        .max_iter(6)
+        .tol(0.0)
+        .fixed(FixedParams {
+            c: true,
+            d: true,
+            ..Default::default()
+        })
+        .max_spectral_radius(0.8)
+        .dynamics_prior(slds_learn::DynamicsPrior {
+            q_strength: 2.0,
+            ..slds_learn::DynamicsPrior::new(3.0, slds_learn::PriorMean::Pooled)
+        })
+        .r_prior_strength(2.0)
+        .sticky(1.0)
+        .check()
+        .unwrap();
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| fit(start.clone(), &views, &cfg).unwrap())
+    };
+    let (a, b) = (run(1), run(3));
+    let dto = |m: &SldsModel| slds_learn::persist::ModelDto::from_model(m, None);
+    assert_eq!(dto(&a.model), dto(&b.model));
+    let ta: Vec<f64> = a.trace.iter().map(|r| r.log_posterior).collect();
+    let tb: Vec<f64> = b.trace.iter().map(|r| r.log_posterior).collect();
+    assert_eq!(ta, tb);
+    assert!(a.trace.iter().any(|r| !r.stable.is_empty()));
+}
