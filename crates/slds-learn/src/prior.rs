@@ -182,7 +182,8 @@ impl ResolvedDynamicsPrior {
     }
 }
 
-/// Every prior of a fit, with its data-dependent parts fixed ([`resolve`]).
+/// Every prior of a fit, with its data-dependent parts fixed (by `fit`, from its
+/// first E-step; see the module docs).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ResolvedPrior {
     /// The dynamics prior, if any.
