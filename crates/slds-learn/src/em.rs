@@ -22,7 +22,6 @@
 //!   entries only, and `R_kl` as the mean of `E[e_k e_l]` (`e = y − C x − d`, new
 //!   `C, d`) over the time steps where both `k` and `l` are observed.
 //!
-//!
 //! Options, all off by default:
 //! * [`EmConfig::max_spectral_radius`]: bound the spectral radius of every
 //!   regime's companion matrix (a GEM step by constraint generation, see
@@ -328,7 +327,9 @@ pub struct IterRecord {
     /// Regimes whose parameters M-step `iteration` kept for lack of weight.
     pub kept: Vec<Kept>,
     /// `log p(θ)` of the evaluated model under the fit's priors, up to a
-    /// constant (0 without priors); see [`crate::prior`].
+    /// constant (0 without priors and pseudo-counts; the Dirichlet terms of
+    /// [`EmConfig::dirichlet_alpha`] and [`EmConfig::pi0_alpha`] count); see
+    /// [`crate::prior`].
     #[serde(default)]
     pub log_prior: f64,
     /// `objective + log_prior`: the quantity MAP-EM increases.
