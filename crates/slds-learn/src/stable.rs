@@ -117,7 +117,7 @@ pub struct StableOptions {
     /// (default `1e-4 ρ_max`;
     /// `0 ≤ margin < ρ_max`), so that iterates land strictly inside the bound.
     pub margin: f64,
-    /// Maximum rounds of constraint generation (default 50).
+    /// Maximum rounds of constraint generation, and of the refinement (default 50 each).
     pub max_iter: usize,
 }
 
