@@ -85,7 +85,8 @@
 //! is concave, so its tangent is conservative). The best feasible point `F_b`
 //! is therefore refined by a sequential QP: linearise the eigenvalues with
 //! `|λ| ≥ 0.9 ρ_max` at `F_b` (target `ρ_max − margin`), solve the QP, and take
-//! the cheapest of `retract(F_b + t (F_qp − F_b))` over `t = 1, ½, …, 2⁻¹⁰`,
+//! the cheapest of `retract(F_b + t (F_qp − F_b))` over `t = 1, ½, …, 2⁻¹⁰`
+//! (halving stops once the cost rises again after a step below `F_b`'s),
 //! where `retract` applies the eigenvalue scaling above (to `ρ_max − margin`)
 //! when the radius exceeds `ρ_max − margin`; repeat while the cost falls by
 //! more than `1e-12` relative (at most `max_iter` rounds); the largest
@@ -628,8 +629,14 @@ pub fn constrain(
         for _ in 0..11 {
             if let Some(g) = pb.retract(&(&fb + &(&delta * t)), target, opts.max_radius)? {
                 let cg = pb.cost(&g);
-                if round_best.as_ref().is_none_or(|b| cg < b.0) {
-                    round_best = Some((cg, g));
+                match &round_best {
+                    Some(b) if cg >= b.0 => {
+                        // past the best step of an improving round: stop halving
+                        if b.0 < cb {
+                            break;
+                        }
+                    }
+                    _ => round_best = Some((cg, g)),
                 }
             }
             t *= 0.5;
