@@ -22,7 +22,6 @@
 //!   entries only, and `R_kl` as the mean of `E[e_k e_l]` (`e = y − C x − d`, new
 //!   `C, d`) over the time steps where both `k` and `l` are observed.
 //!
-//!
 //! Options, all off by default:
 //! * [`EmConfig::max_spectral_radius`]: bound the spectral radius of every
 //!   regime's companion matrix (a GEM step by constraint generation, see
@@ -128,7 +127,8 @@ pub struct EmConfig {
     pub checkpoint: Option<PathBuf>,
     // ---- issue 13: stable dynamics and priors (all off by default) ----
     /// Bound `ρ_max > 0` on the spectral radius of each regime's companion
-    /// matrix (default `None` = unconstrained); see [`crate::stable`].
+    /// matrix (default `None` = unconstrained), with the options of
+    /// [`StableOptions::new`] (margin `1e-4 ρ_max`); see [`crate::stable`].
     #[serde(default)]
     pub max_spectral_radius: Option<f64>,
     /// Matrix-normal inverse-Wishart prior on `(A_i, b_i, Q_i)` (default none);
@@ -327,7 +327,9 @@ pub struct IterRecord {
     /// Regimes whose parameters M-step `iteration` kept for lack of weight.
     pub kept: Vec<Kept>,
     /// `log p(θ)` of the evaluated model under the fit's priors, up to a
-    /// constant (0 without priors); see [`crate::prior`].
+    /// constant (0 without priors and pseudo-counts; the Dirichlet terms of
+    /// [`EmConfig::dirichlet_alpha`] and [`EmConfig::pi0_alpha`] count); see
+    /// [`crate::prior`].
     #[serde(default)]
     pub log_prior: f64,
     /// `objective + log_prior`: the quantity MAP-EM increases.

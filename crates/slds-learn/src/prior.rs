@@ -18,7 +18,8 @@
 //!               −((ν0 + N + 1)/2) log|Q| − ½ tr(Ψ0 Q⁻¹)           (IW part only if ν0 > 0)
 //! ```
 //!
-//! where `k` is the number of columns of `F` the prior covers: the `N·p` columns
+//! where `k` is the number of columns of `F` the prior covers (0 when `κ = 0`,
+//! i.e. no matrix-normal factor): the `N·p` columns
 //! of `A_i`, plus the bias column when the bias is learned
 //! ([`crate::EmConfig::learn_bias`]; otherwise `b_i` is a constant of the model
 //! and its column has `K0 = 0`). With `W = W_i`, `G = S_xx̄`, `H = S_x̄x̄`, the
@@ -108,11 +109,13 @@ pub enum QPriorScale {
 /// Matrix-normal inverse-Wishart prior on the dynamics (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DynamicsPrior {
-    /// `κ > 0`: pseudo-frames of the matrix-normal prior on `[A_i b_i]`.
+    /// `κ ≥ 0`: pseudo-frames of the matrix-normal prior on `[A_i b_i]`
+    /// (0 = none: only the inverse-Wishart prior on `Q_i`).
     pub strength: f64,
     /// The prior mean.
     pub mean: PriorMean,
     /// `ν0 ≥ 0`: pseudo-frames of the inverse-Wishart prior on `Q_i` (0 = none).
+    /// At least one of `strength`, `q_strength` must be positive.
     pub q_strength: f64,
     /// The mode of the inverse-Wishart prior on `Q_i`.
     pub q_scale: QPriorScale,
@@ -130,16 +133,22 @@ impl DynamicsPrior {
     }
 
     pub(crate) fn check(&self) -> Result<(), LearnError> {
-        if !(self.strength.is_finite() && self.strength > 0.0) {
+        if !(self.strength.is_finite() && self.strength >= 0.0) {
             return Err(LearnError::config(
                 "dynamics_prior.strength",
-                format!("must be finite and > 0, got {}", self.strength),
+                format!("must be finite and >= 0, got {}", self.strength),
             ));
         }
         if !(self.q_strength.is_finite() && self.q_strength >= 0.0) {
             return Err(LearnError::config(
                 "dynamics_prior.q_strength",
                 format!("must be finite and >= 0, got {}", self.q_strength),
+            ));
+        }
+        if self.strength == 0.0 && self.q_strength == 0.0 {
+            return Err(LearnError::config(
+                "dynamics_prior",
+                "strength and q_strength are both 0; use no prior (None) instead",
             ));
         }
         Ok(())
@@ -173,7 +182,8 @@ impl ResolvedDynamicsPrior {
     }
 }
 
-/// Every prior of a fit, with its data-dependent parts fixed ([`resolve`]).
+/// Every prior of a fit, with its data-dependent parts fixed (by `fit`, from its
+/// first E-step; see the module docs).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ResolvedPrior {
     /// The dynamics prior, if any.
@@ -283,7 +293,8 @@ pub(crate) fn resolve(
             Some(ResolvedDynamicsPrior {
                 m0,
                 k0,
-                columns: kf,
+                // the matrix-normal factor (and its |Q|^(−k/2)) only when κ > 0
+                columns: if dp.strength > 0.0 { kf } else { 0 },
                 nu0,
                 psi0,
             })
@@ -316,16 +327,18 @@ pub(crate) fn resolve(
     })
 }
 
-/// `(log|S|, S⁻¹)` of an SPD matrix by Cholesky; `None` if not SPD.
-fn logdet_inv(s: &Array2<f64>) -> Option<(f64, Array2<f64>)> {
+/// `−(c/2) log|S| − ½ tr(X S⁻¹)` for SPD `S` (Cholesky: the log-determinant
+/// from the factor's diagonal, the trace by a solve); `None` if `S` is not SPD.
+fn iw_kernel(c: f64, s: &Array2<f64>, x: &Array2<f64>) -> Option<f64> {
     let n = s.nrows();
-    let v: Vec<f64> = s.iter().copied().collect();
+    let sv: Vec<f64> = s.iter().copied().collect();
     let mut l = vec![0.0; n * n];
-    slds_gauss::dense::cholesky_slice(&v, n, &mut l).ok()?;
+    slds_gauss::dense::cholesky_slice(&sv, n, &mut l).ok()?;
     let logdet = 2.0 * (0..n).map(|i| l[i * n + i].ln()).sum::<f64>();
-    let eye: Vec<f64> = Array2::<f64>::eye(n).iter().copied().collect();
-    let inv = solve_right_spd(&eye, n, &v, n).ok()?;
-    Some((logdet, Array2::from_shape_vec((n, n), inv).expect("shape")))
+    let xv: Vec<f64> = x.iter().copied().collect();
+    let xs = solve_right_spd(&xv, n, &sv, n).ok()?;
+    let tr: f64 = (0..n).map(|i| xs[i * n + i]).sum();
+    Some(-0.5 * c * logdet - 0.5 * tr)
 }
 
 /// `log p(θ)` of `model` under `prior`, dropping the terms that do not depend
@@ -337,9 +350,6 @@ pub fn log_prior(prior: &ResolvedPrior, model: &SldsModel) -> f64 {
     let pd = model.stacked_dim();
     if let Some(dp) = &prior.dynamics {
         for dy in &model.dynamics {
-            let Some((logdet, qinv)) = logdet_inv(&dy.q) else {
-                return f64::NEG_INFINITY;
-            };
             // (F − M0) K0 (F − M0)ᵀ
             let mut d = -&dp.m0;
             for r in 0..n {
@@ -350,15 +360,18 @@ pub fn log_prior(prior: &ResolvedPrior, model: &SldsModel) -> f64 {
             }
             let dk = &d * &dp.k0.view().insert_axis(Axis(0));
             let s = dk.dot(&d.t()) + &dp.psi0;
-            lp += -0.5 * dp.q_count(n) * logdet - 0.5 * (&qinv * &s).sum();
+            let Some(v) = iw_kernel(dp.q_count(n), &dy.q, &s) else {
+                return f64::NEG_INFINITY;
+            };
+            lp += v;
         }
     }
     if let (Some((nu, psi)), EmissionSpec::Shared(e)) = (&prior.r, &model.emission) {
         let m = e.r.nrows();
-        let Some((logdet, rinv)) = logdet_inv(&e.r) else {
+        let Some(v) = iw_kernel(nu + m as f64 + 1.0, &e.r, psi) else {
             return f64::NEG_INFINITY;
         };
-        lp += -0.5 * (nu + m as f64 + 1.0) * logdet - 0.5 * (&rinv * psi).sum();
+        lp += v;
     }
     let z = model.chain.transition();
     let s = z.nrows();

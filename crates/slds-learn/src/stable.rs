@@ -85,12 +85,22 @@
 //! is concave, so its tangent is conservative). The best feasible point `F_b`
 //! is therefore refined by a sequential QP: linearise the eigenvalues with
 //! `|λ| ≥ 0.9 ρ_max` at `F_b` (target `ρ_max − margin`), solve the QP, and take
-//! the cheapest of `retract(F_b + t (F_qp − F_b))` over `t = 1, ½, …, 2⁻¹⁰`,
+//! the cheapest of `retract(F_b + t (F_qp − F_b))` over `t = 1, ½, …, 2⁻¹⁰`
+//! (halving stops once the cost rises again after a step below `F_b`'s),
 //! where `retract` applies the eigenvalue scaling above (to `ρ_max − margin`)
 //! when the radius exceeds `ρ_max − margin`; repeat while the cost falls by
-//! more than `1e-12` relative (at most `max_iter` rounds). Every accepted point
-//! is feasible and cheaper than the previous best, so the safeguard's
-//! guarantees are kept.
+//! more than `1e-12` relative (at most `max_iter` rounds); the largest
+//! feasible step along the segment without retraction (bisection) is a further
+//! candidate. Every accepted point is feasible and cheaper than the previous
+//! best, so the safeguard's guarantees are kept.
+//!
+//! **Limitation.** Where eigenvalues coalesce on the bound the radius is not
+//! differentiable (it grows like `√t` along some directions, and the
+//! eigenvector formula above breaks down: such eigenvalues are skipped), and
+//! the refinement can stall short of the constrained optimum; the result is
+//! then the best feasible point found (often the previous model's `F`,
+//! reported as [`StableHow::Previous`]): still a GEM step, never worse than
+//! the previous model, but not the constrained maximiser.
 
 use ndarray::{s, Array2, ArrayView2};
 use ndarray_linalg::{c64, Eig, EigVals};
@@ -104,19 +114,20 @@ use crate::LearnError;
 pub struct StableOptions {
     /// The bound `ρ_max > 0` on the spectral radius of the companion matrix.
     pub max_radius: f64,
-    /// The linearised constraints aim at `ρ_max − margin` (default `1e-3`;
+    /// The linearised constraints and the retraction aim at `ρ_max − margin`
+    /// (default `1e-4 ρ_max`;
     /// `0 ≤ margin < ρ_max`), so that iterates land strictly inside the bound.
     pub margin: f64,
-    /// Maximum rounds of constraint generation (default 50).
+    /// Maximum rounds of constraint generation, and of the refinement (default 50 each).
     pub max_iter: usize,
 }
 
 impl StableOptions {
-    /// Bound `max_radius`, margin `1e-3` (or `max_radius / 10` if smaller), 50 rounds.
+    /// Bound `max_radius`, margin `1e-4 · max_radius`, 50 rounds.
     pub fn new(max_radius: f64) -> Self {
         StableOptions {
             max_radius,
-            margin: 1e-3_f64.min(max_radius / 10.0),
+            margin: 1e-4 * max_radius,
             max_iter: 50,
         }
     }
@@ -618,11 +629,41 @@ pub fn constrain(
         for _ in 0..11 {
             if let Some(g) = pb.retract(&(&fb + &(&delta * t)), target, opts.max_radius)? {
                 let cg = pb.cost(&g);
+                match &round_best {
+                    Some(b) if cg >= b.0 => {
+                        // past the best step of an improving round: stop halving
+                        if b.0 < cb {
+                            break;
+                        }
+                    }
+                    _ => round_best = Some((cg, g)),
+                }
+            }
+            t *= 0.5;
+        }
+        // Without retraction: the largest feasible step along the segment
+        // (bisection; useful where eigenvalues coalesce and the radius grows like √t),
+        // when the retracted steps gave nothing.
+        let stalled = round_best
+            .as_ref()
+            .is_none_or(|b| !(b.0 < cb * (1.0 - 1e-12)));
+        if stalled && pb.radius(&(&fb + &delta))? > target {
+            let (mut lo, mut hi) = (0.0_f64, 1.0_f64);
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if pb.radius(&(&fb + &(&delta * mid)))? <= target {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            if lo > 0.0 {
+                let g = &fb + &(&delta * lo);
+                let cg = pb.cost(&g);
                 if round_best.as_ref().is_none_or(|b| cg < b.0) {
                     round_best = Some((cg, g));
                 }
             }
-            t *= 0.5;
         }
         match round_best {
             Some((cg, g)) if cg < cb * (1.0 - 1e-12) => {
@@ -677,4 +718,72 @@ pub fn radius_gradients(a: ArrayView2<f64>) -> Result<Vec<(c64, Array2<f64>)>, L
         .into_iter()
         .map(|(l, c)| (l, c.c))
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The dual solver against enumeration of every active set (K positive definite:
+    /// the unique KKT point is the minimiser).
+    #[test]
+    fn dual_nnqp_matches_active_set_enumeration() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        for trial in 0..200 {
+            let m = 1 + trial % 6;
+            let x: Vec<f64> = (0..m * (m + 2))
+                .map(|_| rng.random::<f64>() - 0.5)
+                .collect();
+            // K = XᵀX / (m + 2) + 0.01 I (PD), e random
+            let mut k = vec![0.0; m * m];
+            for a in 0..m {
+                for b in 0..m {
+                    k[a * m + b] = (0..m + 2).map(|r| x[r * m + a] * x[r * m + b]).sum::<f64>()
+                        / (m + 2) as f64
+                        + if a == b { 0.01 } else { 0.0 };
+                }
+            }
+            let e: Vec<f64> = (0..m).map(|_| rng.random::<f64>() - 0.6).collect();
+            let mu = dual_nnqp(&k, &e, m).expect("converged");
+            let obj = |mu: &[f64]| -> f64 {
+                let mut v = 0.0;
+                for a in 0..m {
+                    v += e[a] * mu[a];
+                    for b in 0..m {
+                        v += 0.5 * mu[a] * k[a * m + b] * mu[b];
+                    }
+                }
+                v
+            };
+            let mut best = f64::INFINITY;
+            for mask in 0u32..(1 << m) {
+                let act: Vec<usize> = (0..m).filter(|j| mask & (1 << j) != 0).collect();
+                let na = act.len();
+                let mut cand = vec![0.0; m];
+                if na > 0 {
+                    let ka: Vec<f64> = act
+                        .iter()
+                        .flat_map(|&a| act.iter().map(move |&b| (a, b)))
+                        .map(|(a, b)| k[a * m + b])
+                        .collect();
+                    let rhs: Vec<f64> = act.iter().map(|&j| -e[j]).collect();
+                    let sol = solve_right_spd(&rhs, 1, &ka, na).unwrap();
+                    if sol.iter().any(|v| *v < 0.0) {
+                        continue;
+                    }
+                    for (i, &j) in act.iter().enumerate() {
+                        cand[j] = sol[i];
+                    }
+                }
+                best = best.min(obj(&cand));
+            }
+            let got = obj(&mu);
+            assert!(mu.iter().all(|v| *v >= 0.0));
+            assert!(
+                (got - best).abs() <= 1e-10 * best.abs().max(1e-12),
+                "trial {trial}, m = {m}: {got} vs enumeration {best}"
+            );
+        }
+    }
 }
