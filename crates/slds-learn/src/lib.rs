@@ -6,8 +6,14 @@
 //! * [`em`]: validated [`EmConfig`] (engine, iteration cap, tolerance, fixed
 //!   parameter groups, ridge, eigenvalue floor, Dirichlet prior, bias, progress,
 //!   checkpoints), the driver [`fit`] and [`resume`];
-//! * [`init`]: [`init_from_hmm`] (Gaussian-output HMM → Viterbi labels → least
-//!   squares per regime) and seeded parallel restarts [`fit_with_restarts`];
+//! * [`init`]: [`initialise`] by the method of [`InitConfig::method`]
+//!   ([`InitMethod`]: the paper's Gaussian-output HMM ([`init_from_hmm`]), the
+//!   autoregressive HMM, k-means++ on local-dynamics features, random
+//!   segments, given labels) → labels → least squares per regime, and parallel
+//!   restarts that explore [`fit_with_restarts`];
+//! * [`arhmm`]: the autoregressive HMM (switching AR(`p`) on the
+//!   observations) with exact forward–backward inference and closed-form EM
+//!   ([`fit_arhmm`]);
 //! * [`persist`]: model files in the shared JSON schema and in bincode with a
 //!   header ([`save_model`], [`load_model`], …).
 //!
@@ -38,6 +44,7 @@
 // Index loops mirror the matrix formulas; `!(w > x)` is deliberate (NaN counts as too small).
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod arhmm;
 pub mod em;
 mod error;
 pub mod init;
@@ -50,6 +57,10 @@ pub use em::{
     IterRecord, Progress,
 };
 pub use error::LearnError;
-pub use init::{fit_with_restarts, init_from_hmm, InitConfig, InitReport, RestartResult};
+pub use arhmm::{fit_arhmm, ArHmm, ArHmmConfig, ArHmmFit};
+pub use init::{
+    fit_with_restarts, init_from_hmm, initialise, restart_method, InitConfig, InitMethod,
+    InitReport, RestartMode, RestartResult,
+};
 pub use mstep::{Kept, KeptParam};
 pub use persist::{load_model, save_model, Block, ModelFile};
