@@ -287,8 +287,11 @@ pub struct InitReport {
     /// Whether the AR-HMM's EM converged (`false` when no AR-HMM ran).
     pub arhmm_converged: bool,
     /// The labels the model was built from, per sequence (for the AR-HMM methods,
-    /// its Viterbi paths; the starting labels of the AR-HMM are not kept).
+    /// its Viterbi paths).
     pub labels: Vec<Vec<usize>>,
+    /// The starting segmentation: for the AR-HMM methods the labels its EM
+    /// started from (`kmeans-dyn` or random segments), otherwise `labels`.
+    pub start_labels: Vec<Vec<usize>>,
     /// Number of regression frames (`t ≥ p`) labelled with each regime.
     pub frames: Vec<usize>,
     /// Regimes that used the pooled regression (too few frames of their own), or
@@ -351,6 +354,7 @@ pub fn initialise(
         arhmm_objective: f64::NAN,
         arhmm_converged: false,
         labels: Vec::new(),
+        start_labels: Vec::new(),
         frames: Vec::new(),
         pooled: Vec::new(),
     };
@@ -386,6 +390,7 @@ pub fn initialise(
                 random_segments(sequences, cfg, cfg.seed)
             };
             let ar = fit_arhmm(sequences, &start, &cfg.arhmm_config())?;
+            report.start_labels = start;
             report.arhmm_objective = ar.objective_trace.last().copied().unwrap_or(f64::NAN);
             report.arhmm_converged = ar.converged;
             report.pooled = ar.kept.clone();
@@ -409,6 +414,9 @@ pub fn initialise(
         }
     };
     let model = model_from(sequences, &labels, cfg, &ar, ar_given)?;
+    if !ar_given {
+        report.start_labels = labels.clone();
+    }
     report.labels = labels;
     Ok((model, report))
 }
@@ -739,7 +747,11 @@ pub fn kmeans_dyn_labels(
 }
 
 /// A random contiguous segmentation of every sequence (module docs), seeded.
-pub fn random_segments(sequences: &[ArrayView2<f64>], cfg: &InitConfig, seed: u64) -> Vec<Vec<usize>> {
+pub fn random_segments(
+    sequences: &[ArrayView2<f64>],
+    cfg: &InitConfig,
+    seed: u64,
+) -> Vec<Vec<usize>> {
     let s = cfg.regimes;
     let m = sequences.first().map_or(0, |y| y.ncols());
     let k = m * cfg.order + 1;
@@ -796,17 +808,19 @@ pub fn restart_seed(seed: u64, r: usize) -> u64 {
 
 /// The methods restart `r ≥ 1` cycles through under [`RestartMode::Explore`].
 pub const EXPLORE_METHODS: [InitMethod; 5] = [
-    InitMethod::ArHmm,
     InitMethod::KmeansDyn,
     InitMethod::ArHmmSegments,
     InitMethod::Segments,
     InitMethod::Hmm,
+    InitMethod::ArHmm,
 ];
 
 /// The method of restart `r`: [`InitConfig::method`] for `r = 0` or under
 /// [`RestartMode::Reseed`]; otherwise `EXPLORE_METHODS[(r − 1) mod 5]`
-/// (AR-HMM from k-means, k-means, AR-HMM from random segments, random
-/// segments, Gaussian HMM).
+/// (k-means, AR-HMM from random segments, random segments, Gaussian HMM,
+/// AR-HMM from k-means). Random segments differ with every seed; k-means++
+/// (best of 4 seedings) may reach the same partition from different seeds
+/// when the features separate the regimes well.
 pub fn restart_method(cfg: &InitConfig, r: usize) -> InitMethod {
     if r == 0 || cfg.restart_mode == RestartMode::Reseed {
         cfg.method

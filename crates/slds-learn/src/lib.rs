@@ -52,12 +52,12 @@ mod linalg;
 mod mstep;
 pub mod persist;
 
+pub use arhmm::{fit_arhmm, ArHmm, ArHmmConfig, ArHmmFit};
 pub use em::{
     em_iteration, fit, resume, EmConfig, EmConfigChecked, EmStep, FitResult, FixedParams,
     IterRecord, Progress,
 };
 pub use error::LearnError;
-pub use arhmm::{fit_arhmm, ArHmm, ArHmmConfig, ArHmmFit};
 pub use init::{
     fit_with_restarts, init_from_hmm, initialise, restart_method, InitConfig, InitMethod,
     InitReport, RestartMode, RestartResult,
