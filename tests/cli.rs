@@ -869,3 +869,152 @@ fn bad_arguments_exit_2_with_one_line() {
         Some(&out),
     );
 }
+
+#[test]
+fn fit_init_arhmm_and_labels_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut seqs, mut truth) = (Vec::new(), Vec::new());
+    for k in 0..2 {
+        let y = dir.path().join(format!("y{k}.csv"));
+        let s = dir.path().join(format!("s{k}.csv"));
+        ok(slds()
+            .arg("sample")
+            .arg(fixture("two_regime.json"))
+            .args(["-T", "300", "--seed", &(200 + k).to_string(), "--out"])
+            .arg(&y)
+            .arg("--states")
+            .arg(&s));
+        seqs.push(y);
+        truth.push(s);
+    }
+    let model = dir.path().join("ar.json");
+    let out = slds()
+        .arg("fit")
+        .args(&seqs)
+        .args([
+            "--init",
+            "arhmm",
+            "--restarts",
+            "3",
+            "--iters",
+            "8",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&model)
+        .output()
+        .unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(out.status.success(), "{err}");
+    // The spread of the restarts: index, method and final objective of each.
+    assert!(
+        err.contains("restarts (index, init, final objective): 0 arhmm ")
+            && err.contains(", 1 kmeans-dyn ")
+            && err.contains(", 2 arhmm-segments "),
+        "{err}"
+    );
+    for (y, s) in seqs.iter().zip(&truth) {
+        let v: Value = serde_json::from_str(&ok(slds()
+            .arg("infer")
+            .arg(&model)
+            .arg(y)
+            .args(["--engine", "viterbi"])))
+        .unwrap();
+        let labels: Vec<usize> = v["map_path"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap() as usize)
+            .collect();
+        let acc = best_relabelled_accuracy(&labels, &states(s), 2);
+        assert!(acc >= 0.9, "accuracy {acc}");
+    }
+    // --init labels with the true states, concatenated (the `s` column of `slds sample`).
+    let both = dir.path().join("s.csv");
+    let mut text = String::from("s\n");
+    for s in &truth {
+        for v in states(s) {
+            text.push_str(&format!("{v}\n"));
+        }
+    }
+    std::fs::write(&both, &text).unwrap();
+    let lab_model = dir.path().join("lab.json");
+    ok(slds()
+        .arg("fit")
+        .args(&seqs)
+        .args(["--init", "labels", "--labels"])
+        .arg(&both)
+        .args(["--iters", "2", "--quiet", "--out"])
+        .arg(&lab_model));
+    assert!(lab_model.exists());
+}
+
+#[test]
+fn bad_init_arguments_and_labels_files_exit_2_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.json");
+    let y = fixture("two_regime.csv");
+    let frames = slds::io::read_sequence(&y).unwrap().nrows();
+    let fit = || {
+        let mut c = slds();
+        c.arg("fit").arg(&y).args(["--quiet", "--out"]).arg(&out);
+        c
+    };
+    fails(
+        fit().args(["--init", "magic"]),
+        &["magic", "--init"],
+        Some(&out),
+    );
+    fails(
+        fit().args(["--init", "labels"]),
+        &["--init labels needs --labels"],
+        Some(&out),
+    );
+    let labels = dir.path().join("l.csv");
+    fails(
+        fit().args(["--init", "arhmm", "--labels"]).arg(&labels),
+        &["--labels is only used with --init labels"],
+        Some(&out),
+    );
+    fails(fit().arg("--sticky=-1"), &["--sticky"], Some(&out));
+    let write = |rows: &[String]| std::fs::write(&labels, rows.join("\n")).unwrap();
+    let lab = |cmd: &mut Command| {
+        cmd.args(["--init", "labels", "--labels"]).arg(&labels);
+    };
+    // too short
+    write(&vec!["0".to_string(); frames - 1]);
+    let mut c = fit();
+    lab(&mut c);
+    fails(
+        &mut c,
+        &[
+            "l.csv",
+            &format!("{} labels", frames - 1),
+            &format!("{frames} frames"),
+        ],
+        Some(&out),
+    );
+    // a label >= S
+    let mut rows = vec!["label".to_string()];
+    rows.extend((0..frames).map(|t| if t == 5 { "2" } else { "1" }.to_string()));
+    write(&rows);
+    let mut c = fit();
+    lab(&mut c);
+    fails(
+        &mut c,
+        &["l.csv", "line 7", "label 2", "regimes 2"],
+        Some(&out),
+    );
+    // not an integer
+    rows[3] = "0.5".into();
+    rows[7] = "1".into();
+    write(&rows);
+    let mut c = fit();
+    lab(&mut c);
+    fails(&mut c, &["l.csv", "line 4", "0.5"], Some(&out));
+    // missing file
+    std::fs::remove_file(&labels).unwrap();
+    let mut c = fit();
+    lab(&mut c);
+    fails(&mut c, &["l.csv", "cannot read labels"], Some(&out));
+}

@@ -6,7 +6,8 @@ use anyhow::{anyhow, bail, Result};
 use ndarray::{Array2, ArrayView2};
 use slds::learn::persist::ModelFile;
 use slds::learn::{
-    fit, fit_with_restarts, init_from_hmm, EmConfig, FixedParams, InitConfig, Progress,
+    fit, fit_with_restarts, initialise, EmConfig, FixedParams, InitConfig, InitMethod, Progress,
+    RestartMode,
 };
 
 use super::common::{self, EngineArg};
@@ -16,9 +17,21 @@ use super::common::{self, EngineArg};
 #[command(
     after_help = "Example:\n  slds fit walk1.csv walk2.csv --regimes 4 --order 2 --engine gpb2 \
 --iters 30 --restarts 4 --seed 1 --out walk.json\n\n\
-Initialisation as in the paper: a Gaussian-output HMM (k-means++ seeded) labels the frames, \
-then least squares per regime gives A_i, b_i, Q_i (state = observation, C = I, N = M). EM then \
-refines the parameters with the chosen E-step engine. --fix names parameter groups held \
+Initialisation (--init): a segmentation of the frames into regimes, then least squares per \
+regime gives A_i, b_i, Q_i (state = observation, C = I, N = M) and the label counts give Z \
+(plus --sticky on the diagonal). `arhmm` (default) fits an autoregressive HMM (a switching AR(p) \
+model on the observations, exact EM) started from `kmeans-dyn`, and takes its segmentation, \
+regressions and chain; it finds regimes that differ by their dynamics. `hmm` is the paper's \
+Gaussian-output HMM (it sees levels, not dynamics); `kmeans-dyn` is k-means++ on local mean and \
+local AR(1) fits over windows of 2*10+1 frames; `segments` is a random contiguous \
+segmentation; `arhmm-segments` is the AR-HMM started from one; `labels` reads the labels of \
+--labels FILE: one integer label in 0..S-1 per frame, one per line (CSV; an optional header \
+naming a column `s`, `label` or `state` selects that column, otherwise the first column is \
+used), all training sequences concatenated in the order given. With --restarts R > 1, restart \
+0 uses --init and, under --restart-mode explore (default), restarts 1, 2, … cycle through \
+kmeans-dyn, arhmm-segments, segments, hmm, arhmm, each with its own seed; the final objective \
+and method of every restart are printed. EM then refines the parameters with the chosen E-step \
+engine. --fix names parameter groups held \
 fixed: a, b, q, z, pi0, init, c, d, r (default c,d: the state is the observation; `none` \
 learns everything). A progress bar is drawn when stderr is a terminal."
 )]
@@ -50,6 +63,20 @@ pub struct FitArgs {
     /// Number of seeded restarts (in parallel); the best final objective is kept.
     #[arg(long, default_value_t = 1)]
     pub restarts: usize,
+    /// Initialisation: hmm, arhmm, arhmm-segments, kmeans-dyn, segments or labels (see below).
+    #[arg(long, default_value = "arhmm", value_parser = clap::builder::PossibleValuesParser::new(
+        ["hmm", "arhmm", "arhmm-segments", "kmeans-dyn", "segments", "labels"]))]
+    pub init: String,
+    /// Per-frame labels for --init labels (all sequences concatenated; see below).
+    #[arg(long)]
+    pub labels: Option<PathBuf>,
+    /// Sticky self-transition pseudo-count added to the diagonal of the initial Z's counts.
+    #[arg(long, default_value_t = 10.0)]
+    pub sticky: f64,
+    /// What restarts vary: explore (the segmentation method and seed) or reseed (the seed only).
+    #[arg(long, default_value = "explore", value_parser = clap::builder::PossibleValuesParser::new(
+        ["explore", "reseed"]))]
+    pub restart_mode: String,
     /// Maximum sweeps of the variational engine.
     #[arg(long)]
     pub max_sweeps: Option<usize>,
@@ -89,6 +116,62 @@ fn parse_fixed(names: &[String]) -> Result<FixedParams> {
     Ok(f)
 }
 
+/// Reads `--labels`: one label per frame, sequences concatenated; splits it
+/// over the sequences (`lens`), naming the file and line of any bad entry.
+fn read_labels(path: &std::path::Path, lens: &[usize], regimes: usize) -> Result<Vec<Vec<usize>>> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow!("{}: cannot read labels: {e}", path.display()))?;
+    let mut col = 0;
+    let mut labels = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.iter().all(|f| f.is_empty()) {
+            continue;
+        }
+        if i == 0 && fields.iter().any(|f| f.parse::<f64>().is_err()) {
+            // a header
+            col = fields
+                .iter()
+                .position(|f| matches!(f.to_ascii_lowercase().as_str(), "s" | "label" | "state"))
+                .unwrap_or(0);
+            continue;
+        }
+        let f = fields.get(col).copied().unwrap_or("");
+        let v: usize = f.parse().map_err(|_| {
+            anyhow!(
+                "{}: line {}: label {f:?} is not a non-negative integer",
+                path.display(),
+                i + 1
+            )
+        })?;
+        if v >= regimes {
+            bail!(
+                "{}: line {}: label {v} is not below the number of regimes {regimes} (labels are 0..{})",
+                path.display(),
+                i + 1,
+                regimes - 1
+            );
+        }
+        labels.push(v);
+    }
+    let total: usize = lens.iter().sum();
+    if labels.len() != total {
+        bail!(
+            "{}: {} labels, but the training sequences have {total} frames ({}); give one label per frame, sequences concatenated in order",
+            path.display(),
+            labels.len(),
+            lens.iter().map(|l| l.to_string()).collect::<Vec<_>>().join(" + ")
+        );
+    }
+    let mut out = Vec::with_capacity(lens.len());
+    let mut at = 0;
+    for &l in lens {
+        out.push(labels[at..at + l].to_vec());
+        at += l;
+    }
+    Ok(out)
+}
+
 /// `slds fit`.
 pub fn run(a: FitArgs) -> Result<()> {
     if a.regimes == 0 {
@@ -99,6 +182,20 @@ pub fn run(a: FitArgs) -> Result<()> {
     }
     if a.restarts == 0 {
         bail!("--restarts must be at least 1");
+    }
+    if !(a.sticky.is_finite() && a.sticky >= 0.0) {
+        bail!("--sticky must be finite and >= 0 (got {})", a.sticky);
+    }
+    let method = InitMethod::from_name(&a.init).expect("restricted by clap");
+    match (method, &a.labels) {
+        (InitMethod::Labels, None) => bail!("--init labels needs --labels FILE"),
+        (m, Some(_)) if m != InitMethod::Labels => {
+            bail!(
+                "--labels is only used with --init labels (got --init {})",
+                a.init
+            )
+        }
+        _ => {}
     }
     let fixed = parse_fixed(&a.fix)?;
     let engine = match a.engine {
@@ -140,6 +237,17 @@ pub fn run(a: FitArgs) -> Result<()> {
     }
     let views: Vec<ArrayView2<f64>> = data.iter().map(|y| y.view()).collect();
     let mut init = InitConfig::new(a.regimes, a.order);
+    init.method = method;
+    init.sticky = a.sticky;
+    init.restart_mode = if a.restart_mode == "reseed" {
+        RestartMode::Reseed
+    } else {
+        RestartMode::Explore
+    };
+    if let Some(p) = &a.labels {
+        let lens: Vec<usize> = data.iter().map(|y| y.nrows()).collect();
+        init.labels = Some(read_labels(p, &lens, a.regimes)?);
+    }
     init.seed = a.seed;
     init.ridge = a.ridge;
     init.cov_floor = a.cov_floor;
@@ -164,13 +272,28 @@ pub fn run(a: FitArgs) -> Result<()> {
             .join(", ")
     };
     let result = if a.restarts == 1 {
-        let (model, _report) = init_from_hmm(&views, &init)
-            .map_err(|e| anyhow!("initialisation on {}: {e}", training()))?;
+        let (model, _report) = initialise(&views, &init)
+            .map_err(|e| anyhow!("initialisation ({}) on {}: {e}", a.init, training()))?;
         fit(model, &views, &em).map_err(|e| anyhow!("EM on {}: {e}", training()))?
     } else {
-        fit_with_restarts(&views, &init, &em, a.restarts, a.seed)
-            .map_err(|e| anyhow!("EM on {}: {e}", training()))?
-            .best
+        let r = fit_with_restarts(&views, &init, &em, a.restarts, a.seed)
+            .map_err(|e| anyhow!("EM on {}: {e}", training()))?;
+        let spread: Vec<String> = r
+            .inits
+            .iter()
+            .zip(&r.objectives)
+            .enumerate()
+            .map(|(k, (m, o))| match o {
+                Ok(v) => format!("{k} {} {v:.6}", m.name()),
+                Err(e) => format!("{k} {} failed ({})", m.name(), e.replace('\n', " ")),
+            })
+            .collect();
+        eprintln!(
+            "slds: restarts (index, init, final objective): {}; best {}",
+            spread.join(", "),
+            r.best_restart
+        );
+        r.best
     };
     common::save_model_file(
         &a.out,

@@ -2,6 +2,9 @@
 //! of all paths, weighted least squares written out), its EM, and the
 //! initialisations and restarts built on it.
 
+// Index loops mirror the matrix formulas of the oracles.
+#![allow(clippy::needless_range_loop)]
+
 use ndarray::{array, Array1, Array2, ArrayView2};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -322,8 +325,8 @@ fn m_step_is_weighted_least_squares_and_dirichlet_counts() {
         let mut xi = Array2::<f64>::zeros((s, s));
         let mut first = Array1::<f64>::zeros(s);
         for post in posts.iter().filter(|p| p.marginals.nrows() > 0) {
-            xi = xi + &post.expected_transitions;
-            first = first + post.marginals.row(0);
+            xi += &post.expected_transitions;
+            first += &post.marginals.row(0);
         }
         for j in 0..s {
             let row: Vec<f64> = (0..s)
