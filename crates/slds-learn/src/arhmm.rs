@@ -204,10 +204,11 @@ impl ArHmm {
             }
             let q: Vec<f64> = d.q.iter().copied().collect();
             let mut l = vec![0.0; m * m];
-            cholesky_slice(&q, m, &mut l).map_err(|_| LearnError::NotPositiveDefinite {
-                regime: i,
-                param: "q",
-                min_eig: f64::NAN,
+            cholesky_slice(&q, m, &mut l).map_err(|pivot| {
+                LearnError::field(
+                    format!("regressions[{i}].q"),
+                    format!("is not positive definite (Cholesky pivot {pivot})"),
+                )
             })?;
             let logdet = 2.0 * (0..m).map(|a| l[a * m + a].ln()).sum::<f64>();
             prepared.push((f, l, logdet));
