@@ -24,7 +24,9 @@
 //!   mean `ȳ` and the local AR(1) matrix
 //!   `Â = C₁ (C₀ + ρ tr(C₀)/M · I)⁻¹` with `C₀ = Σ (y_{τ−1} − ȳ)(y_{τ−1} − ȳ)ᵀ`,
 //!   `C₁ = Σ (y_τ − ȳ)(y_{τ−1} − ȳ)ᵀ` and the relative ridge `ρ = 0.1`; the
-//!   feature is `[ȳ; vec Â]`, each component standardised over all frames.
+//!   feature is `[ȳ; vec Â]` (`Â = 0` where `C₀` is singular, e.g. a constant
+//!   window or a frame without pairs), each component standardised over all
+//!   frames (a constant component becomes 0).
 //! * [`InitMethod::Segments`]: a random contiguous segmentation: segment
 //!   lengths uniform in `[L/2, 3L/2]`, each segment's label uniform among the
 //!   regimes other than the previous one (`L` = [`InitConfig::segment_len`], or
@@ -257,7 +259,8 @@ impl InitConfig {
         Ok(())
     }
 
-    /// The AR-HMM options implied by this configuration.
+    /// The AR-HMM options implied by this configuration (its own tolerance:
+    /// `1e-6` nats per regression frame).
     pub fn arhmm_config(&self) -> ArHmmConfig {
         ArHmmConfig {
             regimes: self.regimes,
@@ -600,7 +603,7 @@ pub fn dynamic_features(sequences: &[ArrayView2<f64>], window: usize) -> Array2<
             let tr: f64 = (0..m).map(|a| c0[a * m + a]).sum();
             let lam = LOCAL_RIDGE * tr / m as f64;
             for a in 0..m {
-                c0[a * m + a] += lam.max(f64::MIN_POSITIVE);
+                c0[a * m + a] += lam;
             }
             for a in 0..m {
                 feat[a] = mean[a];
