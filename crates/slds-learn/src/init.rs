@@ -80,7 +80,8 @@ use crate::em::{fit, EmConfigChecked, Progress};
 use crate::persist::save_model;
 use crate::{FitResult, LearnError};
 
-/// How the starting segmentation is found (see the module docs).
+/// How the starting segmentation is found (see the module docs). Serialised
+/// as its [`name`](InitMethod::name).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 #[non_exhaustive]
@@ -90,8 +91,10 @@ pub enum InitMethod {
     #[default]
     Hmm,
     /// Autoregressive HMM started from the `kmeans-dyn` labels.
+    #[serde(rename = "arhmm")]
     ArHmm,
     /// Autoregressive HMM started from a random contiguous segmentation.
+    #[serde(rename = "arhmm-segments")]
     ArHmmSegments,
     /// k-means++ on local-dynamics features.
     KmeansDyn,

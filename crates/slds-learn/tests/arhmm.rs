@@ -672,3 +672,76 @@ fn restarts_explore_keep_the_best_and_do_not_depend_on_threads() {
     rs.restart_mode = slds_learn::RestartMode::Reseed;
     assert!((0..4).all(|r| restart_method(&rs, r) == InitMethod::ArHmm));
 }
+
+#[test]
+fn dynamic_features_are_local_ridge_ar_fits() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let data = random_data(&mut rng, &[30, 12], 2);
+    let v = views(&data);
+    let w = 4;
+    let x = slds_learn::init::dynamic_features(&v, w);
+    assert_eq!(x.dim(), (42, 6));
+    for (k, t) in [(0, 0), (0, 13), (0, 29), (1, 5)] {
+        let y = &data[k];
+        let row = x.row(if k == 0 { t } else { 30 + t });
+        let lo = t.saturating_sub(w).max(1);
+        let hi = (t + w).min(y.nrows() - 1);
+        let frames: Vec<usize> = (lo - 1..=hi).collect();
+        let mean: Vec<f64> = (0..2)
+            .map(|a| frames.iter().map(|&f| y[[f, a]]).sum::<f64>() / frames.len() as f64)
+            .collect();
+        let mut c0 = vec![vec![0.0; 2]; 2];
+        let mut c1t = vec![vec![0.0; 2]; 2]; // C₁ᵀ
+        for tau in lo..=hi {
+            for a in 0..2 {
+                for c in 0..2 {
+                    c0[a][c] += (y[[tau - 1, a]] - mean[a]) * (y[[tau - 1, c]] - mean[c]);
+                    c1t[c][a] += (y[[tau, a]] - mean[a]) * (y[[tau - 1, c]] - mean[c]);
+                }
+            }
+        }
+        let lam = 0.1 * (c0[0][0] + c0[1][1]) / 2.0;
+        c0[0][0] += lam;
+        c0[1][1] += lam;
+        let at = gauss_solve(c0, c1t); // Âᵀ
+        for a in 0..2 {
+            assert!((row[a] - mean[a]).abs() < 1e-12);
+            for c in 0..2 {
+                assert!((row[2 + a * 2 + c] - at[c][a]).abs() < 1e-10, "t {t}");
+            }
+        }
+    }
+}
+
+#[test]
+fn old_init_configs_deserialise_as_the_paper_method() {
+    let mut cfg = InitConfig::new(3, 2);
+    let mut v = serde_json::to_value(&cfg).unwrap();
+    assert_eq!(v["method"], "arhmm");
+    for m in [
+        InitMethod::Hmm,
+        InitMethod::ArHmm,
+        InitMethod::ArHmmSegments,
+        InitMethod::KmeansDyn,
+        InitMethod::Segments,
+        InitMethod::Labels,
+    ] {
+        assert_eq!(serde_json::to_value(m).unwrap(), m.name());
+        assert_eq!(InitMethod::from_name(m.name()), Some(m));
+    }
+    let obj = v.as_object_mut().unwrap();
+    for k in [
+        "method",
+        "sticky",
+        "arhmm_max_iter",
+        "window",
+        "segment_len",
+        "labels",
+        "restart_mode",
+    ] {
+        obj.remove(k);
+    }
+    let back: InitConfig = serde_json::from_value(v).unwrap();
+    cfg.method = InitMethod::Hmm;
+    assert_eq!(back, cfg);
+}
