@@ -57,7 +57,7 @@ pub struct FitArgs {
     /// Relative change of the objective at which EM stops.
     #[arg(long, default_value_t = 1e-6)]
     pub tol: f64,
-    /// Seed of the HMM initialisation (restart seeds derive from it).
+    /// Seed of the initialisation (HMM and k-means++ seeding, random segments; restart seeds derive from it).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Number of seeded restarts (in parallel); the best final objective is kept.
