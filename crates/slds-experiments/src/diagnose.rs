@@ -298,6 +298,15 @@ pub struct SampleCheck {
     pub ratio: Vec<Vec<f64>>,
     /// Smallest and largest ratio over windows and channels.
     pub ratio_range: (f64, f64),
+    /// The same ratios for the training walks' own windows: how much real
+    /// walks vary from window to window.
+    pub train_ratio_range: (f64, f64),
+    /// Per channel: the smallest and largest per-window standard deviation
+    /// of the training walks.
+    pub train_window_range: Vec<(f64, f64)>,
+    /// Per channel: the smallest and largest per-window standard deviation
+    /// of the sample.
+    pub sample_window_range: Vec<(f64, f64)>,
     /// Per channel: median dominant frequency of the training sequences (Hz).
     pub train_freq_hz: Vec<Option<f64>>,
     /// Per channel: the sample's dominant frequency (Hz).
@@ -325,6 +334,26 @@ impl SampleCheck {
             }
         }
         let train_window_std: Vec<f64> = acc.iter().map(|a| a / cnt.max(1) as f64).collect();
+        let mut train_range = (f64::INFINITY, f64::NEG_INFINITY);
+        let mut train_window_range = vec![(f64::INFINITY, f64::NEG_INFINITY); m];
+        for y in train {
+            for w in window_std(*y, window) {
+                for k in 0..m {
+                    let r = w[k] / train_window_std[k];
+                    train_range.0 = train_range.0.min(r);
+                    train_range.1 = train_range.1.max(r);
+                    train_window_range[k].0 = train_window_range[k].0.min(w[k]);
+                    train_window_range[k].1 = train_window_range[k].1.max(w[k]);
+                }
+            }
+        }
+        let mut sample_window_range = vec![(f64::INFINITY, f64::NEG_INFINITY); m];
+        for w in window_std(sample, window) {
+            for k in 0..m {
+                sample_window_range[k].0 = sample_window_range[k].0.min(w[k]);
+                sample_window_range[k].1 = sample_window_range[k].1.max(w[k]);
+            }
+        }
         let ratio: Vec<Vec<f64>> = window_std(sample, window)
             .into_iter()
             .map(|w| {
@@ -358,9 +387,21 @@ impl SampleCheck {
             train_window_std,
             ratio,
             ratio_range: range,
+            train_ratio_range: train_range,
+            train_window_range,
+            sample_window_range,
             train_freq_hz,
             sample_freq_hz,
         }
+    }
+
+    /// Whether every sample window's standard deviation of channel `k` lies
+    /// within `[lo · min, hi · max]` of the training walks' per-window
+    /// standard deviations of that channel.
+    pub fn within_train_range(&self, k: usize, lo: f64, hi: f64) -> bool {
+        let (tmin, tmax) = self.train_window_range[k];
+        let (smin, smax) = self.sample_window_range[k];
+        smin >= lo * tmin && smax <= hi * tmax
     }
 
     /// Channels whose sample frequency is within `tol` (relative) of the training's.

@@ -1,18 +1,12 @@
 //! The learning configurations of the paper pipeline and of its ablation
-//! (issue 13), and EM with one observation noise `R` tied across the classes.
+//! (issue 13), and the inner cross-validation of the prior strength.
 
 use anyhow::{anyhow, Result};
 use ndarray::ArrayView2;
 use serde::Serialize;
-use slds_infer::{AnyEngine, EmissionSpec, SldsModel};
+use slds_infer::{AnyEngine, SldsModel};
 use slds_learn::prior::{DynamicsPrior, PriorMean};
-use slds_learn::{em_iteration, EmConfig, EmConfigChecked, FitResult, IterRecord, Progress};
-
-/// Eigenvalue floor on `Q_i` and `R` in standardised units (a standard
-/// deviation of 1 % of the channel's), stated in the report.
-pub const COV_FLOOR: f64 = 1e-4;
-/// Dirichlet pseudo-count added to every transition count in the M-step.
-pub const DIRICHLET_ALPHA: f64 = 1.0;
+use slds_learn::{EmConfig, EmConfigChecked, FitResult, FixedParams, Progress};
 
 /// Which of the issue-13 learning changes a fit uses.
 #[derive(Clone, Copy, Debug, Default, Serialize, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -65,6 +59,8 @@ pub struct PriorStrengths {
 }
 
 impl Default for PriorStrengths {
+    /// `κ = 1` pseudo-frame for the dynamics, `Q` and `R` priors (the
+    /// pipeline replaces it by its cross-validated choice), no sticky count.
     fn default() -> Self {
         PriorStrengths {
             dynamics: 1.0,
@@ -82,12 +78,16 @@ pub fn em_config(
     max_iter: usize,
     prior: &PriorStrengths,
 ) -> Result<EmConfigChecked> {
-    let mut cfg = EmConfig::paper(engine)
-        .learn_bias(true)
-        .cov_floor(COV_FLOOR)
-        .dirichlet_alpha(DIRICHLET_ALPHA)
+    // The library's defaults (EmConfig::new, what `slds fit` uses), plus what
+    // the paper states (C and d fixed: the state is the joint angles) and the
+    // iteration budget of the plan.
+    let mut cfg = EmConfig::new(engine)
+        .fixed(FixedParams {
+            c: true,
+            d: true,
+            ..Default::default()
+        })
         .max_iter(max_iter)
-        .tol(1e-5)
         .progress(Progress::Never);
     if key.stable {
         cfg = cfg.max_spectral_radius(MAX_SPECTRAL_RADIUS);
@@ -103,105 +103,6 @@ pub fn em_config(
     cfg.check().map_err(|e| anyhow!("EM config: {e}"))
 }
 
-/// The summed frame count of `seqs`.
-fn frames(seqs: &[ArrayView2<f64>]) -> usize {
-    seqs.iter().map(|y| y.nrows()).sum()
-}
-
-/// Joint EM of one model per class with a single observation noise `R`
-/// shared by all of them (docs/math.md §7): every iteration runs each
-/// class's E-step and M-step on its own sequences (the M-step of `A, b, Q,
-/// Z, π₀` and the initial state does not involve `R`), then replaces every
-/// class's `R` by the frame-weighted mean of their M-step `R`s, which is
-/// the M-step of the shared `R` (`R = (1/Σ_c T_c) Σ_c Σ_t E[e_t e_tᵀ]`;
-/// the data have no missing entries). The objective is the sum of the
-/// classes' objectives. Stops like [`slds_learn::fit`]; the returned models
-/// are the last ones evaluated.
-pub fn fit_tied_r(
-    models: Vec<SldsModel>,
-    seqs: &[Vec<ArrayView2<f64>>],
-    cfg: &EmConfigChecked,
-) -> Result<Vec<FitResult>> {
-    let c = cfg.inner();
-    let mut models = models;
-    for m in &models {
-        if !matches!(m.emission, EmissionSpec::Shared(_)) {
-            return Err(anyhow!("tied R needs a shared emission per class"));
-        }
-    }
-    // Start from the frame-weighted mean of the initial R's.
-    pool_r(&mut models, seqs)?;
-    let mut traces: Vec<Vec<IterRecord>> = vec![Vec::new(); models.len()];
-    let mut total_prev: Option<f64> = None;
-    let mut iterations = 0;
-    let mut converged = false;
-    loop {
-        let mut next = Vec::with_capacity(models.len());
-        let mut total = 0.0;
-        for (k, (m, y)) in models.iter().zip(seqs).enumerate() {
-            let step = em_iteration(m, y, cfg).map_err(|e| anyhow!("tied-R EM, class {k}: {e}"))?;
-            total += step.objective;
-            traces[k].push(IterRecord {
-                iteration: iterations,
-                objective: step.objective,
-                objective_kind: step.objective_kind,
-                param_change: 0.0,
-                seconds: 0.0,
-                kept: step.kept,
-                log_prior: step.log_prior,
-                log_posterior: step.objective + step.log_prior,
-                stable: step.stable,
-            });
-            next.push(step.model);
-        }
-        if let Some(prev) = total_prev {
-            if (total - prev).abs() <= c.tol * prev.abs().max(1.0) {
-                converged = true;
-            }
-        }
-        total_prev = Some(total);
-        if converged || iterations >= c.max_iter {
-            break;
-        }
-        pool_r(&mut next, seqs)?;
-        models = next;
-        iterations += 1;
-    }
-    Ok(models
-        .into_iter()
-        .zip(traces)
-        .map(|(model, trace)| FitResult {
-            model,
-            trace,
-            converged,
-            iterations,
-            prior: Default::default(),
-        })
-        .collect())
-}
-
-/// Sets every model's `R` to the frame-weighted mean of their `R`s.
-fn pool_r(models: &mut [SldsModel], seqs: &[Vec<ArrayView2<f64>>]) -> Result<()> {
-    let weights: Vec<f64> = seqs.iter().map(|s| frames(s) as f64).collect();
-    let wsum: f64 = weights.iter().sum();
-    let mut pooled: Option<ndarray::Array2<f64>> = None;
-    for (m, w) in models.iter().zip(&weights) {
-        let r = &m.emission.get(0).r;
-        match &mut pooled {
-            None => pooled = Some(r * (*w / wsum)),
-            Some(p) => p.scaled_add(*w / wsum, r),
-        }
-    }
-    let pooled = pooled.ok_or_else(|| anyhow!("no models"))?;
-    for m in models.iter_mut() {
-        if let EmissionSpec::Shared(e) = &mut m.emission {
-            e.r = pooled.clone();
-        }
-        m.validate().map_err(|e| anyhow!("pooled R: {e}"))?;
-    }
-    Ok(())
-}
-
 /// Fits one model per class: independently, or jointly with a tied `R`.
 pub fn fit_classes(
     key: LearnKey,
@@ -210,7 +111,7 @@ pub fn fit_classes(
     cfg: &EmConfigChecked,
 ) -> Result<Vec<FitResult>> {
     if key.tied_r {
-        fit_tied_r(inits, seqs, cfg)
+        slds_learn::fit_tied_r(inits, seqs, cfg).map_err(|e| anyhow!("tied-R EM: {e}"))
     } else {
         inits
             .into_iter()

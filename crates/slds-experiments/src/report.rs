@@ -88,9 +88,23 @@ fn markdown(r: &Results) -> String {
     let p = &r.plan;
     let _ = writeln!(
         s,
-        "Setup: per class (walk, jog/run) an HMM (full covariance, k-means++ start, Baum–Welch ≤ {} iterations) and SLDS of order {:?} with S ∈ {:?} switching states, started from the HMM's Viterbi segmentation (least squares per regime) and refined by EM (≤ {} iterations, the paper's setting: C = I fixed, A, Q, R, x₀, Z, π₀ learned, plus a per-regime bias b; eigenvalue floor 1e-4 on Q and R, Dirichlet pseudo-count 1 on Z) with each of the E-step engines {:?}. Data are standardised per channel with the training set's mean and deviation. Composite walk⊕jog models leave a block with probability ε = {}. Splits are held out by subject ({} fold(s)).\n",
-        p.hmm_iters, p.orders, p.states, p.em_iters, p.engines, p.eps, p.folds
+        "Setup: per class (walk, jog/run) an HMM (full covariance, k-means++ start, Baum–Welch ≤ {} iterations) and SLDS of order {:?} with S ∈ {:?} switching states, started from the HMM's Viterbi segmentation (least squares per regime) and refined by EM with each of the E-step engines {:?}. EM uses the library's default configuration (`EmConfig::new`, the defaults of `slds fit`) plus what the paper states — `C = I` and `d = 0` fixed (the state is the joint angles), so `A, Q, R, x₀, Z, π₀` are learned — with two departures that are stated: a per-regime bias `b` is learned (the library's default; the paper's model has none) and the iteration cap is {} (a compute budget; the traces below show how close the fits are to convergence). The ablation's options (stable dynamics, priors, tied R, switch-reset composites) are added per variant; the main tables use the variant **{}**, and the prior strength is chosen per fold by a two-fold cross-validation inside the training sequences (held-out one-step log-likelihood; see below), never on the test splices. Data are standardised per channel with the training set's mean and deviation. Composite walk⊕jog models leave a block with probability ε = {}. Splits are held out by subject ({} fold(s)).\n",
+        p.hmm_iters, p.orders, p.states, p.engines, p.em_iters, p.default_variant, p.eps, p.folds
     );
+    for cv in &r.prior_cv {
+        let _ = writeln!(
+            s,
+            "- prior strength cross-validation ({:?}): held-out one-step log-likelihood per frame {} → chosen κ = {}",
+            cv.setting,
+            cv.grid
+                .iter()
+                .zip(&cv.scores)
+                .map(|(g, v)| format!("κ = {g}: {v:.3}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            cv.chosen
+        );
+    }
     for f in &r.folds {
         let _ = writeln!(
             s,
@@ -223,7 +237,7 @@ fn markdown(r: &Results) -> String {
         );
         let _ = writeln!(
             s,
-            "A longer sample of {} frames ({} regime switches): ![long sample](synthesis_long.svg)\n\nStandard deviation of the left hip angle per 50-frame window (rad): {}. The paper reports that synthesized walks become less realistic with time for lack of global constraints; compare the windows above with a real walk's.\n\nAgainst the training walks (standardised units, windows of {} frames): the per-window standard deviation of every channel is between {:.2} and {:.2} times the training walks' (target 0.5–2); dominant frequency per channel (Hz), sample vs training median: {}.",
+            "A longer sample of {} frames ({} regime switches): ![long sample](synthesis_long.svg)\n\nStandard deviation of the left hip angle per 50-frame window (rad): {}. The paper reports that synthesized walks become less realistic with time for lack of global constraints; compare the windows above with a real walk's.\n\nAgainst the training walks (standardised units, windows of {} frames): the per-window standard deviation of every channel is between {:.2} and {:.2} times the training walks' mean per-window deviation (the training walks' own windows: {:.2}–{:.2}); channels whose every window lies within 0.5× the smallest and 2× the largest training window: {} of 8; dominant frequency per channel (Hz), sample vs training median: {}; the legs (hips, knees) within 20 % of the training walks': {} of 4.",
             sy.long_frames,
             sy.long_switches,
             sy.long_hip_std_per_window
@@ -234,6 +248,9 @@ fn markdown(r: &Results) -> String {
             sy.check.window,
             sy.check.ratio_range.0,
             sy.check.ratio_range.1,
+            sy.check.train_ratio_range.0,
+            sy.check.train_ratio_range.1,
+            (0..8).filter(|&k| sy.check.within_train_range(k, 0.5, 2.0)).count(),
             slds_figure::CHANNELS
                 .iter()
                 .enumerate()
@@ -243,7 +260,11 @@ fn markdown(r: &Results) -> String {
                     sy.check.train_freq_hz[k].map_or("—".into(), |f| format!("{f:.2}"))
                 ))
                 .collect::<Vec<_>>()
-                .join(", ")
+                .join(", "),
+            [3, 4, 5, 6]
+                .iter()
+                .filter(|&&k| sy.check.freq_within(k, 0.2))
+                .count()
         );
     }
     // Tracking.
@@ -376,7 +397,7 @@ fn ablation(s: &mut String, r: &Results) {
 /// class, model, S and learning configuration (over folds and engines).
 fn learned_models(s: &mut String, r: &Results) {
     let _ = writeln!(s, "\n## Learned models: stability and noise levels\n");
-    let _ = writeln!(s, "Over the folds and E-step engines: the largest spectral radius of any regime's (companion) dynamics, the share of regimes with radius ≥ 1 (unstable), the smallest eigenvalue of any `Q_i` and the range of the eigenvalues of `R` (standardised units; the eigenvalue floor is {:.0e}).\n", crate::learning::COV_FLOOR);
+    let _ = writeln!(s, "Over the folds and E-step engines: the largest spectral radius of any regime's (companion) dynamics, the share of regimes with radius ≥ 1 (unstable), the smallest eigenvalue of any `Q_i` and the range of the eigenvalues of `R` (standardised units; the eigenvalue floor is the library default {:.0e}).\n", slds_learn::EmConfig::new(slds_infer::AnyEngine::from_name("gpb2").expect("engine")).cov_floor);
     let _ = writeln!(
         s,
         "| class | model | S | learning | max radius | unstable regimes | min eig Q | eig R |"

@@ -63,6 +63,7 @@ pub mod occupancy;
 pub mod persist;
 pub mod prior;
 pub mod stable;
+pub mod tied;
 
 pub use arhmm::{fit_arhmm, ArHmm, ArHmmConfig, ArHmmFit};
 pub use diagnostics::{ModelDiagnostics, RegimeDiagnostics};
@@ -80,3 +81,4 @@ pub use occupancy::{occupancy_states, Occupancy};
 pub use persist::{load_model, save_model, Block, ModelFile};
 pub use prior::{DynamicsPrior, PriorMean, QPriorScale, ResolvedPrior};
 pub use stable::{StableHow, StableOptions, StableReport};
+pub use tied::fit_tied_r;

@@ -470,51 +470,7 @@ pub(crate) fn m_step(
             }
         }
         if !fixed.r {
-            // R_kl = mean over t with k, l observed of E[e_k e_l], e = y − C x − d.
-            let mut acc = vec![0.0; m * m];
-            let mut cnt = vec![0.0; m * m];
-            let mut e = vec![0.0; m];
-            let mut cp = vec![0.0; m * n];
-            let mut obs = vec![false; m];
-            for (y, post) in sequences.iter().zip(posts) {
-                for t in 0..y.nrows() {
-                    let mu = post.state_mean.row(t);
-                    let cov = post.state_cov.index_axis(Axis(0), t);
-                    for k in 0..m {
-                        obs[k] = !y[[t, k]].is_nan();
-                        if obs[k] {
-                            let mut v = y[[t, k]] - em.d[k];
-                            for a in 0..n {
-                                v -= em.c[[k, a]] * mu[a];
-                            }
-                            e[k] = v;
-                            for b in 0..n {
-                                let mut s = 0.0;
-                                for a in 0..n {
-                                    s += em.c[[k, a]] * cov[[a, b]];
-                                }
-                                cp[k * n + b] = s;
-                            }
-                        }
-                    }
-                    for k in 0..m {
-                        if !obs[k] {
-                            continue;
-                        }
-                        for l in 0..m {
-                            if !obs[l] {
-                                continue;
-                            }
-                            let mut v = e[k] * e[l];
-                            for b in 0..n {
-                                v += cp[k * n + b] * em.c[[l, b]];
-                            }
-                            acc[k * m + l] += v;
-                            cnt[k * m + l] += 1.0;
-                        }
-                    }
-                }
-            }
+            let (acc, cnt) = r_statistics(em, n, sequences, posts);
             let mut r = vec![0.0; m * m];
             for k in 0..m {
                 for l in 0..m {
@@ -552,4 +508,62 @@ pub(crate) fn m_step(
             stable: stable_reports,
         },
     ))
+}
+
+/// The residual statistics of the `R` update (docs/math.md §7): for every
+/// pair `(k, l)` of observation components, `acc[k·M + l] = Σ_t E[e_k e_l]`
+/// with `e = y_t − C x_t − d` under the posterior, over the steps where both
+/// are observed, and their number `cnt[k·M + l]`.
+pub(crate) fn r_statistics(
+    em: &slds_infer::Emission,
+    n: usize,
+    sequences: &[ArrayView2<f64>],
+    posts: &[SldsPosterior],
+) -> (Vec<f64>, Vec<f64>) {
+    let m = em.c.nrows();
+    let mut acc = vec![0.0; m * m];
+    let mut cnt = vec![0.0; m * m];
+    let mut e = vec![0.0; m];
+    let mut cp = vec![0.0; m * n];
+    let mut obs = vec![false; m];
+    for (y, post) in sequences.iter().zip(posts) {
+        for t in 0..y.nrows() {
+            let mu = post.state_mean.row(t);
+            let cov = post.state_cov.index_axis(Axis(0), t);
+            for k in 0..m {
+                obs[k] = !y[[t, k]].is_nan();
+                if obs[k] {
+                    let mut v = y[[t, k]] - em.d[k];
+                    for a in 0..n {
+                        v -= em.c[[k, a]] * mu[a];
+                    }
+                    e[k] = v;
+                    for b in 0..n {
+                        let mut s = 0.0;
+                        for a in 0..n {
+                            s += em.c[[k, a]] * cov[[a, b]];
+                        }
+                        cp[k * n + b] = s;
+                    }
+                }
+            }
+            for k in 0..m {
+                if !obs[k] {
+                    continue;
+                }
+                for l in 0..m {
+                    if !obs[l] {
+                        continue;
+                    }
+                    let mut v = e[k] * e[l];
+                    for b in 0..n {
+                        v += cp[k * n + b] * em.c[[l, b]];
+                    }
+                    acc[k * m + l] += v;
+                    cnt[k * m + l] += 1.0;
+                }
+            }
+        }
+    }
+    (acc, cnt)
 }
