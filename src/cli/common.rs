@@ -64,13 +64,13 @@ pub enum EngineArg {
     Kalman,
     /// Exact enumeration of all S^T switching paths (small problems only).
     Exact,
-    /// Approximate Viterbi (slds-math §4).
+    /// Approximate Viterbi (docs/math.md §4).
     Viterbi,
     /// GPB1 / IMM filter (filtered marginals only).
     Gpb1,
-    /// GPB2 filter + Kim smoother (slds-math §5).
+    /// GPB2 filter + Kim smoother (docs/math.md §5).
     Gpb2,
-    /// Structured variational inference (slds-math §6).
+    /// Structured variational inference (docs/math.md §6).
     Variational,
 }
 

@@ -7,7 +7,7 @@ use slds::learn::persist::{Block, ModelFile};
 
 use super::common;
 
-/// Build a composite model from several models (slds-math §8).
+/// Build a composite model from several models (docs/math.md §8).
 #[derive(clap::Args, Debug)]
 #[command(
     after_help = "Example:\n  slds compose walk.json jog.json --names walk,jog --eps 0.01 --out both.json\n\n\

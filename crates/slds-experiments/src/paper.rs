@@ -938,7 +938,7 @@ pub fn track_only(data: &DataSource, out: &Path, seed: u64) -> Result<()> {
     Ok(())
 }
 
-/// The HMM baseline's composite walk ⊕ jog model (slds-math §8).
+/// The HMM baseline's composite walk ⊕ jog model (docs/math.md §8).
 struct HmmComposite {
     hmm: GaussianHmm,
     blocks: slds_markov::BlockChain,

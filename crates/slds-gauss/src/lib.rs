@@ -1,6 +1,6 @@
 //! # slds-gauss
 //!
-//! The linear-Gaussian layer of the `slds` workspace (see `slds-math.md` §1–2):
+//! The linear-Gaussian layer of the `slds` workspace (see `docs/math.md` §1–2):
 //!
 //! - [`Gaussian`]: a validated multivariate normal with its Cholesky factor;
 //! - allocation-free Kalman kernels on caller buffers: [`predict_into`],

@@ -10,7 +10,7 @@ use crate::InferError;
 /// Default limit of the exact engine: `10^6` switching paths.
 pub const DEFAULT_MAX_PATHS: u128 = 1_000_000;
 
-/// Exact enumeration of all `S^T` switching paths (slds-math §3).
+/// Exact enumeration of all `S^T` switching paths (docs/math.md §3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ExactConfig {
     pub(crate) max_paths: u128,
@@ -63,7 +63,7 @@ impl ExactConfigBuilder {
     }
 }
 
-/// Approximate Viterbi (slds-math §4). No options.
+/// Approximate Viterbi (docs/math.md §4). No options.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ViterbiConfig {}
 
@@ -71,7 +71,7 @@ pub struct ViterbiConfig {}
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Gpb1Config {}
 
-/// GPB2 filter + Kim smoother (slds-math §5). No options.
+/// GPB2 filter + Kim smoother (docs/math.md §5). No options.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Gpb2Config {}
 
@@ -79,7 +79,7 @@ pub struct Gpb2Config {}
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum VariationalInit {
-    /// GPB2 smoothed marginals (default; slds-math §6).
+    /// GPB2 smoothed marginals (default; docs/math.md §6).
     #[default]
     Gpb2,
     /// Forward–backward of the chain with each regime's own Kalman-filter
@@ -89,7 +89,7 @@ pub enum VariationalInit {
     Uniform,
 }
 
-/// Structured variational inference (slds-math §6).
+/// Structured variational inference (docs/math.md §6).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct VariationalConfig {
     pub(crate) max_sweeps: usize,

@@ -69,7 +69,7 @@ impl std::str::FromStr for EngineKind {
     }
 }
 
-/// Regime-conditioned sufficient statistics (slds-math §7) on the stacked state
+/// Regime-conditioned sufficient statistics (docs/math.md §7) on the stacked state
 /// `z_t` (dimension `P = N·p`), with `xbar_t = [z_{t-1}; 1]` and `x_t` the first
 /// `N` entries of `z_t`. Sums run over `t ≥ 1`.
 ///

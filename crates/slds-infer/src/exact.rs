@@ -1,4 +1,4 @@
-//! Exact inference by enumerating all `S^T` switching paths (slds-math §3).
+//! Exact inference by enumerating all `S^T` switching paths (docs/math.md §3).
 //!
 //! With a switch-reset structure (docs/math.md §8) each path's Kalman filter
 //! predicts `N(mu0_i, V0_i)` at the path's reset steps and its RTS smoother

@@ -1,4 +1,4 @@
-//! GPB2 filter and Kim smoother (slds-math §5, paper §3.3).
+//! GPB2 filter and Kim smoother (docs/math.md §5, paper §3.3).
 //!
 //! Memory: the backward pass needs only the filtered collapsed Gaussians
 //! `m_{t|j}, P_{t|j}` and the filtered weights `M_t`; the covariances are stored

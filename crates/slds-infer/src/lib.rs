@@ -1,7 +1,7 @@
 //! # slds-infer
 //!
 //! Switching linear dynamic systems (Pavlović, Rehg & MacCormick, NIPS 2000,
-//! §2–3; `slds-math.md` §1, §3–6, §9): the model and its inference engines.
+//! §2–3; `docs/math.md` §1, §3–6, §9): the model and its inference engines.
 //!
 //! * [`SldsModel`]: a validated SLDS of order `p` (stacked internally to first
 //!   order on `z_t = [x_t; …; x_{t-p+1}]`), its sampler, and [`compose`] for

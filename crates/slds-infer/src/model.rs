@@ -1,4 +1,4 @@
-//! The SLDS model (slds-math §1), its validation, sampler and composition (§8).
+//! The SLDS model (docs/math.md §1), its validation, sampler and composition (§8).
 
 use ndarray::{s, Array1, Array2, ArrayView1, ArrayView2};
 use rand::Rng;
@@ -338,7 +338,7 @@ impl SldsModel {
     }
 
     /// `(Ã_i, b̃_i, Q̃_i)` of the first-order form on `z_t = [x_t; …; x_{t-p+1}]`
-    /// (slds-math §1); `Q̃_i = blkdiag(Q_i, 0, …)` is singular for `p > 1`.
+    /// (docs/math.md §1); `Q̃_i = blkdiag(Q_i, 0, …)` is singular for `p > 1`.
     pub fn stacked_dynamics(&self, i: usize) -> (Array2<f64>, Array1<f64>, Array2<f64>) {
         let n = self.state_dim();
         let pn = self.stacked_dim();
@@ -441,7 +441,7 @@ impl SldsModel {
     }
 }
 
-/// A model composed of blocks (slds-math §8).
+/// A model composed of blocks (docs/math.md §8).
 #[derive(Clone, Debug)]
 pub struct Composite {
     /// The composed model.

@@ -55,7 +55,7 @@ fn check_y(m: usize, t: usize, y: ArrayView1<f64>) -> Result<(), InferError> {
     Ok(())
 }
 
-/// Online GPB2 filter (slds-math §5, forward pass).
+/// Online GPB2 filter (docs/math.md §5, forward pass).
 #[derive(Clone, Debug)]
 pub struct OnlineGpb2 {
     core: Gpb2Core,
@@ -152,7 +152,7 @@ pub struct Hypothesis {
 /// log-likelihood `ℓ_t[i,j]`; `None` = impossible hypothesis.
 pub type HypothesisPosterior = Option<(Array1<f64>, Array2<f64>, f64)>;
 
-/// Online approximate Viterbi (slds-math §4). Call [`OnlineViterbi::predict`],
+/// Online approximate Viterbi (docs/math.md §4). Call [`OnlineViterbi::predict`],
 /// then one of [`OnlineViterbi::update`], [`OnlineViterbi::update_with`] or
 /// [`OnlineViterbi::commit`].
 #[derive(Clone, Debug)]

@@ -1,4 +1,4 @@
-//! Reusable pieces for cross-engine checks (slds-math §9): random small stable
+//! Reusable pieces for cross-engine checks (docs/math.md §9): random small stable
 //! models, comparison helpers, and [`check_engines`] for `cargo xtask check-engines`.
 
 use ndarray::{Array1, Array2, ArrayView2};
@@ -242,7 +242,7 @@ impl std::fmt::Display for CheckReport {
     }
 }
 
-/// Cross-engine check (slds-math §9): for S ∈ {2,3,4}, N ∈ {1,2,3}, T ≤ 12,
+/// Cross-engine check (docs/math.md §9): for S ∈ {2,3,4}, N ∈ {1,2,3}, T ≤ 12,
 /// every approximate engine against exact enumeration on random models (means
 /// over models, with stated tolerances), then on long sequences the approximate
 /// engines against each other. `short` uses fewer models (≈ seconds).

@@ -1,4 +1,4 @@
-//! Structured variational inference (slds-math §6, paper §3.2).
+//! Structured variational inference (docs/math.md §6, paper §3.2).
 //!
 //! `Q(S, X) = Q_S(S) Q_X(X)`. `Q_X` is built in information form over the
 //! un-stacked states `x_{-p+1}, …, x_{T-1}` (block size `N`, bandwidth `p`) and

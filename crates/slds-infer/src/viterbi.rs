@@ -1,4 +1,4 @@
-//! Approximate Viterbi (slds-math §4, paper §3.1).
+//! Approximate Viterbi (docs/math.md §4, paper §3.1).
 //!
 //! Switch resets (docs/math.md §8): the hypothesis `(j → i)` of a reset pair is
 //! predicted by `N(mu0_i, V0_i)` instead of regime `i`'s dynamics applied to

@@ -1,4 +1,4 @@
-//! Cross-engine checks (slds-math §9).
+//! Cross-engine checks (docs/math.md §9).
 mod common;
 
 use common::{brute, dense_path, rel_err};

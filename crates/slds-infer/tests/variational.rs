@@ -75,7 +75,7 @@ proptest! {
 
 /// The structured mean-field bound has a genuine gap (`KL(Q ‖ p)`), largest when
 /// the regimes overlap. Measured on these 20 random 2-regime models (T = 8,
-/// separation 1): gap median 0.2, mean 0.39 nats; TV mean 0.05. slds-math §6's
+/// separation 1): gap median 0.2, mean 0.39 nats; TV mean 0.05. docs/math.md §6's
 /// 0.1 nats / 0.015 TV is what the same seeds give at separation 4 (see
 /// `tests/variational_oracle.rs`, which also shows the ELBO is the brute-force
 /// one, the fixed point is stationary and no other start does better).

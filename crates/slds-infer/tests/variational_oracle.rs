@@ -1,4 +1,4 @@
-//! Independent oracle for the structured variational engine (slds-math §6).
+//! Independent oracle for the structured variational engine (docs/math.md §6).
 //!
 //! The ELBO of the factorised family `Q(S, X) = Q_S(S) Q_X(X)` is evaluated
 //! here by brute force, as a function of the variational parameters alone:

@@ -1,4 +1,4 @@
-//! EM learning of an SLDS (slds-math §7): validated configuration, the driver
+//! EM learning of an SLDS (docs/math.md §7): validated configuration, the driver
 //! [`fit`], checkpoints and [`resume`].
 //!
 //! Each iteration runs the configured engine on every sequence in parallel

@@ -1,7 +1,7 @@
 //! # slds-learn
 //!
 //! EM learning of switching linear dynamic systems, initialised as in
-//! Pavlović, Rehg & MacCormick (NIPS 2000, §2 and §5; `slds-math.md` §7):
+//! Pavlović, Rehg & MacCormick (NIPS 2000, §2 and §5; `docs/math.md` §7):
 //!
 //! * [`em`]: validated [`EmConfig`] (engine, iteration cap, tolerance, fixed
 //!   parameter groups, ridge, eigenvalue floor, Dirichlet prior, bias, progress,

@@ -1,4 +1,4 @@
-//! The M-step of slds-math §7 on the engines' sufficient statistics.
+//! The M-step of docs/math.md §7 on the engines' sufficient statistics.
 
 use ndarray::{Array1, Array2, ArrayView2, Axis};
 use serde::{Deserialize, Serialize};

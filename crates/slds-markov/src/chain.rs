@@ -9,7 +9,7 @@ use crate::{MarkovError, STOCHASTIC_TOL};
 /// A first-order Markov chain on `S` states.
 ///
 /// `pi0[i] = P(s_0 = i)` and `z[[j, i]] = P(s_t = i | s_{t-1} = j)`
-/// (row-stochastic, row = previous state; slds-math §1).
+/// (row-stochastic, row = previous state; docs/math.md §1).
 /// The element-wise logarithms are cached (`ln 0 = -inf`).
 ///
 /// Serialises as `{ "pi0": .., "z": .. }`; deserialisation re-validates.

@@ -1,4 +1,4 @@
-//! Block-diagonal composition of chains (slds-math §8).
+//! Block-diagonal composition of chains (docs/math.md §8).
 
 use ndarray::{Array1, Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
@@ -85,7 +85,7 @@ impl BlockChain {
     }
 }
 
-/// Compose chains into one block chain (slds-math §8).
+/// Compose chains into one block chain (docs/math.md §8).
 ///
 /// Within block `b`, row `j` of chain `b` is scaled by `1 − eps`, and the
 /// remaining `eps` is split uniformly over the other `B − 1` blocks, each entered

@@ -368,7 +368,7 @@ impl GaussianHmm {
         })
     }
 
-    /// Compose HMMs into one block HMM (slds-math §8): the chains through
+    /// Compose HMMs into one block HMM (docs/math.md §8): the chains through
     /// [`compose_blocks`], each state keeping its mean and covariance.
     /// All models must have the same `D` and covariance kind. The returned
     /// [`BlockChain`] gives the block offsets and the labelling helpers.

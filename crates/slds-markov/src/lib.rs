@@ -2,7 +2,7 @@
 //!
 //! The discrete half of a switching linear dynamic system, and the
 //! Gaussian-output HMM baseline (Pavlović, Rehg & MacCormick, NIPS 2000, §5;
-//! `slds-math.md` §1, §7, §8).
+//! `docs/math.md` §1, §7, §8).
 //!
 //! * [`MarkovChain`]: a validated `(pi0, Z)` with row-stochastic
 //!   `Z[j][i] = P(s_t = i | s_{t-1} = j)`.
