@@ -1129,7 +1129,11 @@ fn bad_init_arguments_and_labels_files_exit_2_with_one_line() {
         &["--labels is only used with --init labels"],
         Some(&out),
     );
-    fails(fit().arg("--sticky=-1"), &["--sticky"], Some(&out));
+    fails(
+        fit().arg("--init-sticky=-1"),
+        &["--init-sticky"],
+        Some(&out),
+    );
     let write = |rows: &[String]| std::fs::write(&labels, rows.join("\n")).unwrap();
     let lab = |cmd: &mut Command| {
         cmd.args(["--init", "labels", "--labels"]).arg(&labels);

@@ -19,7 +19,7 @@ use super::common::{self, EngineArg};
 --iters 30 --restarts 4 --seed 1 --out walk.json\n\n\
 Initialisation (--init): a segmentation of the frames into regimes, then least squares per \
 regime gives A_i, b_i, Q_i (state = observation, C = I, N = M) and the label counts give Z \
-(plus --sticky on the diagonal). `arhmm` (default) fits an autoregressive HMM (a switching AR(p) \
+(plus --init-sticky on the diagonal). `arhmm` (default) fits an autoregressive HMM (a switching AR(p) \
 model on the observations, exact EM) started from `kmeans-dyn`, and takes its segmentation, \
 regressions and chain; it finds regimes that differ by their dynamics. `hmm` is the paper's \
 Gaussian-output HMM (it sees levels, not dynamics); `kmeans-dyn` is k-means++ on local mean and \
@@ -57,11 +57,11 @@ pub struct FitArgs {
     /// Parameter groups held fixed, comma separated (a,b,q,z,pi0,init,c,d,r or none).
     #[arg(long, value_delimiter = ',', default_value = "c,d")]
     pub fix: Vec<String>,
-    /// Maximum EM iterations.
-    #[arg(long, default_value_t = 50)]
+    /// Maximum EM iterations (the library default).
+    #[arg(long, default_value_t = slds::learn::DEFAULT_MAX_ITER)]
     pub iters: usize,
-    /// Relative change of the objective at which EM stops.
-    #[arg(long, default_value_t = 1e-6)]
+    /// Relative change of the objective at which EM stops (the library default).
+    #[arg(long, default_value_t = slds::learn::DEFAULT_TOL)]
     pub tol: f64,
     /// Seed of the initialisation (HMM and k-means++ seeding, random segments; restart seeds derive from it).
     #[arg(long, default_value_t = 0)]
@@ -76,9 +76,10 @@ pub struct FitArgs {
     /// Per-frame labels for --init labels (all sequences concatenated; see below).
     #[arg(long)]
     pub labels: Option<PathBuf>,
-    /// Sticky self-transition pseudo-count added to the diagonal of the initial Z's counts.
+    /// Sticky self-transition pseudo-count added to the diagonal of the initial Z's counts
+    /// (and of the AR-HMM's transition counts).
     #[arg(long, default_value_t = 10.0)]
-    pub sticky: f64,
+    pub init_sticky: f64,
     /// What restarts vary: explore (the segmentation method and seed) or reseed (the seed only).
     #[arg(long, default_value = "explore", value_parser = clap::builder::PossibleValuesParser::new(
         ["explore", "reseed"]))]
@@ -89,8 +90,8 @@ pub struct FitArgs {
     /// Ridge added to the regression normal equations (except the bias).
     #[arg(long, default_value_t = 0.0)]
     pub ridge: f64,
-    /// Eigenvalue floor of the estimated covariances.
-    #[arg(long, default_value_t = 1e-6)]
+    /// Eigenvalue floor of the estimated covariances (the library default).
+    #[arg(long, default_value_t = slds::learn::DEFAULT_COV_FLOOR)]
     pub cov_floor: f64,
     // ---- issue 13: stable dynamics and priors (all off by default) ----
     #[command(flatten)]
@@ -295,8 +296,11 @@ pub fn run(a: FitArgs) -> Result<()> {
     if a.restarts == 0 {
         bail!("--restarts must be at least 1");
     }
-    if !(a.sticky.is_finite() && a.sticky >= 0.0) {
-        bail!("--sticky must be finite and >= 0 (got {})", a.sticky);
+    if !(a.init_sticky.is_finite() && a.init_sticky >= 0.0) {
+        bail!(
+            "--init-sticky must be finite and >= 0 (got {})",
+            a.init_sticky
+        );
     }
     let method = InitMethod::from_name(&a.init).expect("restricted by clap");
     match (method, &a.labels) {
@@ -350,7 +354,7 @@ pub fn run(a: FitArgs) -> Result<()> {
     let views: Vec<ArrayView2<f64>> = data.iter().map(|y| y.view()).collect();
     let mut init = InitConfig::new(a.regimes, a.order);
     init.method = method;
-    init.sticky = a.sticky;
+    init.sticky = a.init_sticky;
     init.restart_mode = if a.restart_mode == "reseed" {
         RestartMode::Reseed
     } else {

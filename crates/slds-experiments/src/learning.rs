@@ -122,6 +122,9 @@ pub fn fit_classes(
     }
 }
 
+/// Builds the initial model of class `c` from its training sequences.
+pub type InitFn<'a> = dyn Fn(usize, &[ArrayView2<f64>]) -> Result<SldsModel> + Sync + 'a;
+
 /// The inner cross-validation that chooses the prior strength of one fold
 /// from its training sequences only (never the test splices).
 #[derive(Clone, Debug, Serialize)]
@@ -149,7 +152,7 @@ pub fn cv_prior_strength(
     setting: (usize, usize, &str),
     max_iter: usize,
     base: &PriorStrengths,
-    init: &(dyn Fn(usize, &[ArrayView2<f64>]) -> Result<SldsModel> + Sync),
+    init: &InitFn<'_>,
 ) -> Result<PriorCv> {
     use rayon::prelude::*;
     let halves: Vec<[Vec<Vec<ArrayView2<f64>>>; 2]> = (0..2)

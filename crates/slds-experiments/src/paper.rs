@@ -982,17 +982,17 @@ fn initial_model(
     Ok(m0)
 }
 
-fn learn_record(
+/// What one SLDS fit of [`learn_fold`] is.
+struct Job<'a> {
     fold: usize,
-    c: usize,
     order: usize,
-    s: usize,
-    en: &str,
+    states: usize,
+    engine: &'a str,
     learn: LearnKey,
-    sequences: usize,
-    r: &FitResult,
-    seconds: f64,
-) -> LearnRecord {
+}
+
+fn learn_record(j: &Job, c: usize, sequences: usize, r: &FitResult, seconds: f64) -> LearnRecord {
+    let (fold, order, s, en, learn) = (j.fold, j.order, j.states, j.engine, j.learn);
     let trace: Vec<f64> = r.trace.iter().map(|x| x.objective).collect();
     LearnRecord {
         fold,
@@ -1094,7 +1094,14 @@ fn learn_fold(
             fits.into_iter()
                 .enumerate()
                 .map(|(c, r)| -> Result<_> {
-                    let rec = learn_record(fold, c, order, s, en, key, seqs[c].len(), &r, secs);
+                    let job = Job {
+                        fold,
+                        order,
+                        states: s,
+                        engine: en,
+                        learn: key,
+                    };
+                    let rec = learn_record(&job, c, seqs[c].len(), &r, secs);
                     let occ = slds_learn::occupancy_states(
                         &r.model,
                         &seqs[c],

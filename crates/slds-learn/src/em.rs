@@ -145,17 +145,24 @@ pub struct EmConfig {
     pub sticky: f64,
 }
 
+/// Default iteration cap of [`EmConfig::new`] (also `slds fit --iters`).
+pub const DEFAULT_MAX_ITER: usize = 50;
+/// Default relative tolerance of [`EmConfig::new`] (also `slds fit --tol`).
+pub const DEFAULT_TOL: f64 = 1e-6;
+/// Default eigenvalue floor of [`EmConfig::new`] (also `slds fit --cov-floor`).
+pub const DEFAULT_COV_FLOOR: f64 = 1e-6;
+
 impl EmConfig {
     /// Defaults: learn every parameter group, 50 iterations, `tol = 1e-6`,
     /// no ridge, eigenvalue floor `1e-6`, no priors, learn the bias, progress Auto.
     pub fn new(engine: AnyEngine) -> Self {
         EmConfig {
             engine,
-            max_iter: 50,
-            tol: 1e-6,
+            max_iter: DEFAULT_MAX_ITER,
+            tol: DEFAULT_TOL,
             fixed: FixedParams::default(),
             ridge: 0.0,
-            cov_floor: 1e-6,
+            cov_floor: DEFAULT_COV_FLOOR,
             dirichlet_alpha: 0.0,
             pi0_alpha: 0.0,
             learn_bias: true,
@@ -359,6 +366,13 @@ impl FitResult {
     /// The objective of the returned model (last trace entry).
     pub fn final_objective(&self) -> f64 {
         self.trace.last().map_or(f64::NAN, |r| r.objective)
+    }
+
+    /// The log posterior (objective + log prior) of the returned model: what
+    /// EM maximises, and what restarts are compared by (equal to
+    /// [`FitResult::final_objective`] when no prior is on).
+    pub fn final_log_posterior(&self) -> f64 {
+        self.trace.last().map_or(f64::NAN, |r| r.log_posterior)
     }
 }
 

@@ -790,7 +790,7 @@ pub fn random_segments(
 /// The outcome of [`fit_with_restarts`].
 #[derive(Clone, Debug)]
 pub struct RestartResult {
-    /// The fit with the best final objective (ties: lowest restart index).
+    /// The fit with the best final log posterior (ties: lowest restart index).
     pub best: FitResult,
     /// Its restart index.
     pub best_restart: usize,
@@ -798,7 +798,8 @@ pub struct RestartResult {
     pub seeds: Vec<u64>,
     /// The initialisation method of every restart.
     pub inits: Vec<InitMethod>,
-    /// Final objective of every restart (`Err` = the restart failed, with its message).
+    /// Final log posterior (objective + log prior; the objective when no prior is on) of every
+    /// restart (`Err` = the restart failed, with its message).
     pub objectives: Vec<Result<f64, String>>,
     /// The initialisation report of every restart (`None` if its initialisation failed).
     pub reports: Vec<Option<InitReport>>,
@@ -876,7 +877,7 @@ pub fn fit_with_restarts(
         .iter()
         .map(|(_, r)| {
             r.as_ref()
-                .map(|f| f.final_objective())
+                .map(|f| f.final_log_posterior())
                 .map_err(|e| e.to_string())
         })
         .collect();

@@ -69,7 +69,7 @@ pub use arhmm::{fit_arhmm, ArHmm, ArHmmConfig, ArHmmFit};
 pub use diagnostics::{ModelDiagnostics, RegimeDiagnostics};
 pub use em::{
     em_iteration, fit, resume, EmConfig, EmConfigChecked, EmStep, FitResult, FixedParams,
-    IterRecord, Progress,
+    IterRecord, Progress, DEFAULT_COV_FLOOR, DEFAULT_MAX_ITER, DEFAULT_TOL,
 };
 pub use error::LearnError;
 pub use init::{
