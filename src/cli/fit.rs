@@ -29,8 +29,8 @@ segmentation; `arhmm-segments` is the AR-HMM started from one; `labels` reads th
 naming a column `s`, `label` or `state` selects that column, otherwise the first column is \
 used), all training sequences concatenated in the order given. With --restarts R > 1, restart \
 0 uses --init and, under --restart-mode explore (default), restarts 1, 2, … cycle through \
-kmeans-dyn, arhmm-segments, segments, hmm, arhmm, each with its own seed; the final objective \
-and method of every restart are printed. EM then refines the parameters with the chosen E-step \
+kmeans-dyn, arhmm-segments, segments, hmm, arhmm, each with its own seed (the default 6 \
+restarts run each once); the final objective and method of every restart are printed. EM then refines the parameters with the chosen E-step \
 engine. --fix names parameter groups held \
 fixed: a, b, q, z, pi0, init, c, d, r (default c,d: the state is the observation; `none` \
 learns everything). A progress bar is drawn when stderr is a terminal.\n\n\
@@ -66,8 +66,11 @@ pub struct FitArgs {
     /// Seed of the initialisation (HMM and k-means++ seeding, random segments; restart seeds derive from it).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Number of seeded restarts (in parallel); the best final objective is kept.
-    #[arg(long, default_value_t = 1)]
+    /// Number of restarts (in parallel); the best final log posterior is kept. The
+    /// default 6 runs every initialisation once (--init, kmeans-dyn, arhmm-segments,
+    /// segments, hmm, arhmm with another seed), so the result is never worse than the
+    /// paper's HMM start.
+    #[arg(long, default_value_t = 6)]
     pub restarts: usize,
     /// Initialisation: hmm, arhmm, arhmm-segments, kmeans-dyn, segments or labels (see below).
     #[arg(long, default_value = "arhmm", value_parser = clap::builder::PossibleValuesParser::new(
