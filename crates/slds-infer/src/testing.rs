@@ -90,6 +90,31 @@ pub fn random_model(
     .expect("valid random model")
 }
 
+/// A random emission `y = C x + d + w` with state dim `n`, obs dim `m`
+/// (`C ~ N(0, 1)`, `d ~ 0.3 N(0, 1)`, `R` SPD with scale 0.2, as in [`random_model`]).
+pub fn random_emission(rng: &mut impl Rng, n: usize, m: usize) -> Emission {
+    let c = Array2::from_shape_fn((m, n), |_| randn(rng));
+    let d = Array1::from_shape_fn(m, |_| 0.3 * randn(rng));
+    let r = random_spd(rng, m, 0.2);
+    Emission { c, d, r }
+}
+
+/// [`random_model`] with an [`EmissionSpec::PerRegime`] emission: regime `i`
+/// gets its own [`random_emission`] (drawn after the rest of the model).
+pub fn random_per_regime_model(
+    rng: &mut impl Rng,
+    s: usize,
+    n: usize,
+    m: usize,
+    order: usize,
+    separation: f64,
+) -> SldsModel {
+    let mut model = random_model(rng, s, n, m, order, separation);
+    model.emission = EmissionSpec::PerRegime((0..s).map(|_| random_emission(rng, n, m)).collect());
+    model.validate().expect("valid random per-regime model");
+    model
+}
+
 /// A random switch-reset composite (docs/math.md §8): one [`random_model`] per
 /// entry of `sizes` (that many regimes each, all with state dim `n`, obs dim
 /// `m`, order `order`), all given the first part's emission, composed with

@@ -117,23 +117,50 @@ fn one_regime_every_engine_is_the_kalman_smoother() {
     }
 }
 
+/// The hand-stacked order-3 system against the model's `stacked_dynamics` /
+/// `stacked_emission`: every entry of `Ã, b̃, Q̃, C̃`, and a Kalman filter
+/// through both (with a missing entry and a missing frame) gives the same
+/// log-likelihood, means and covariances.
 #[test]
 fn hand_stacking_matches_stacked_dynamics() {
-    let model = random_model(&mut rng(7), 1, 3, 2, 3, 1.0);
+    let mut r = rng(7);
+    let model = random_model(&mut r, 1, 3, 2, 3, 1.0);
     let lg = hand_stacked_lgssm(&model);
-    let (a, _, _) = model.stacked_dynamics(0);
+    let (a, b, q) = model.stacked_dynamics(0);
+    let (c, d, rr) = model.stacked_emission(0);
+    let (ha, hb, hq) = common::hand_dynamics(&model, 0);
+    let (hc, hd, hr) = common::hand_emission(&model, 0);
+    assert_eq!(a, ha);
+    assert_eq!(b, hb);
+    assert_eq!(q, hq);
+    assert_eq!(c, hc);
+    assert_eq!(d, hd);
+    assert_eq!(rr, hr);
     // same prediction of a test vector through both
     let z = Array1::from_shape_fn(9, |i| i as f64 - 4.0);
-    let y = Array2::from_shape_fn((3, 2), |(t, k)| (t + k) as f64);
-    let _ = lg.filter(y.view()).unwrap();
-    let d = &model.dynamics[0];
-    let top = d.a.dot(&z);
+    let dy = &model.dynamics[0];
+    let top = dy.a.dot(&z);
     let az = a.dot(&z);
     for r in 0..3 {
         assert!((az[r] - top[r]).abs() < 1e-12);
         assert_eq!(az[3 + r], z[r]);
         assert_eq!(az[6 + r], z[3 + r]);
     }
+    let init = Gaussian::new(model.initial[0].mean.clone(), model.initial[0].cov.clone()).unwrap();
+    let lib = Lgssm::time_invariant(init, a, b, q, GEmission::new(c, d, rr).unwrap()).unwrap();
+    let mut y = model.sample(8, &mut r).y;
+    y[[2, 0]] = f64::NAN;
+    y.row_mut(4).fill(f64::NAN);
+    let (fh, fl) = (lg.filter(y.view()).unwrap(), lib.filter(y.view()).unwrap());
+    assert!(fh.log_likelihood.is_finite());
+    assert!((fh.log_likelihood - fl.log_likelihood).abs() < 1e-12 * fh.log_likelihood.abs());
+    assert!(rel_err(&fh.means, &fl.means) < 1e-12);
+    assert!(rel_err(&fh.covs, &fl.covs) < 1e-12);
+    // and the exact engine (companion-form predict) on the hand-stacked filter
+    let ex = run(EngineKind::Exact, &model, &y);
+    let sm = lg.smooth(y.view()).unwrap();
+    assert!((ex.objective - fh.log_likelihood).abs() < 1e-9 * fh.log_likelihood.abs());
+    assert!(rel_err(&ex.state_mean, &sm.means.slice(s![.., ..3]).to_owned()) < 1e-8);
 }
 
 /// Z = I: no switching after t = 0, so GPB2 is exact (one-hot pi0 and mixed pi0).

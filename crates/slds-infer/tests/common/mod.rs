@@ -56,6 +56,68 @@ pub fn log_det_spd(a: &Array2<f64>) -> f64 {
     2.0 * l.diag().iter().map(|v| v.ln()).sum::<f64>()
 }
 
+/// `(Ã_i, b̃_i, Q̃_i)` of regime `i` built entry by entry from the definition
+/// (docs/math.md §1), independent of `SldsModel::stacked_dynamics`:
+/// `z_t = [x_t; …; x_{t-p+1}]`, `x_t = Σ_k A_k x_{t-k} + b + v`, so
+/// `Ã[r, k·N + c] = A_k[r, c]` for the top block row, `Ã[k·N + r, (k-1)·N + r] = 1`
+/// (shift), `b̃ = [b; 0 …]`, `Q̃ = blkdiag(Q, 0, …)`.
+pub fn hand_dynamics(model: &SldsModel, i: usize) -> (Array2<f64>, Array1<f64>, Array2<f64>) {
+    let n = model.state_dim();
+    let p = model.order();
+    let pn = n * p;
+    let dy = &model.dynamics[i];
+    let mut a = Array2::<f64>::zeros((pn, pn));
+    let mut b = Array1::<f64>::zeros(pn);
+    let mut q = Array2::<f64>::zeros((pn, pn));
+    for r in 0..pn {
+        let (blk_r, rr) = (r / n, r % n);
+        if blk_r == 0 {
+            b[r] = dy.b[rr];
+        }
+        for c in 0..pn {
+            let (blk_c, cc) = (c / n, c % n);
+            a[[r, c]] = if blk_r == 0 {
+                dy.a[[rr, blk_c * n + cc]]
+            } else if blk_c + 1 == blk_r && cc == rr {
+                1.0
+            } else {
+                0.0
+            };
+            if blk_r == 0 && blk_c == 0 {
+                q[[r, c]] = dy.q[[rr, cc]];
+            }
+        }
+    }
+    (a, b, q)
+}
+
+/// `(C̃_i, d_i, R_i)` of regime `i` built entry by entry: `C̃[k, c] = C_i[k, c]`
+/// for `c < N`, 0 beyond; the regime's own emission for `PerRegime`.
+pub fn hand_emission(model: &SldsModel, i: usize) -> (Array2<f64>, Array1<f64>, Array2<f64>) {
+    let e = match &model.emission {
+        slds_infer::EmissionSpec::Shared(e) => e,
+        slds_infer::EmissionSpec::PerRegime(v) => &v[i],
+    };
+    let n = model.state_dim();
+    let pn = model.stacked_dim();
+    let m = model.obs_dim();
+    let mut c = Array2::<f64>::zeros((m, pn));
+    for k in 0..m {
+        for j in 0..n {
+            c[[k, j]] = e.c[[k, j]];
+        }
+    }
+    let mut d = Array1::<f64>::zeros(m);
+    let mut r = Array2::<f64>::zeros((m, m));
+    for k in 0..m {
+        d[k] = e.d[k];
+        for l in 0..m {
+            r[[k, l]] = e.r[[k, l]];
+        }
+    }
+    (c, d, r)
+}
+
 /// Posterior of the stacked states along one path, by conditioning the dense joint Gaussian.
 pub struct PathPosterior {
     pub loglik: f64,
@@ -87,7 +149,7 @@ pub fn dense_path(model: &SldsModel, path: &[usize], y: ArrayView2<f64>) -> Path
                 .assign(&init.cov);
             continue;
         }
-        let (a, b, q) = model.stacked_dynamics(path[tt]);
+        let (a, b, q) = hand_dynamics(model, path[tt]);
         let prev = mu.slice(s![(tt - 1) * p..tt * p]).to_owned();
         mu.slice_mut(s![tt * p..(tt + 1) * p])
             .assign(&(a.dot(&prev) + &b));
@@ -123,7 +185,7 @@ pub fn dense_path(model: &SldsModel, path: &[usize], y: ArrayView2<f64>) -> Path
     let mut rr = Array2::<f64>::zeros((k, k));
     let mut yv = Array1::<f64>::zeros(k);
     for (a, &(tt, comp)) in obs.iter().enumerate() {
-        let (c, dd, r) = model.stacked_emission(path[tt]);
+        let (c, dd, r) = hand_emission(model, path[tt]);
         h.slice_mut(s![a, tt * p..(tt + 1) * p])
             .assign(&c.row(comp));
         dvec[a] = dd[comp];
@@ -292,4 +354,138 @@ pub fn rel_err<D: ndarray::Dimension>(
         .zip(b.iter())
         .map(|(x, y)| (x - y).abs() / 1f64.max(x.abs()).max(y.abs()))
         .fold(0.0, f64::max)
+}
+
+/// Output of [`ref_gpb_filter`].
+pub struct RefFilter {
+    /// `Σ_t log p̂(y_t | y_{0:t-1})`.
+    pub loglik: f64,
+    /// Filtered regime weights `M_t`, `T × S`.
+    pub marginals: Array2<f64>,
+    /// Filtered `E[x_t]` (top block of the mixture), `T × N`.
+    pub mean: Array2<f64>,
+}
+
+/// Moment-matched collapse of `Σ w_k N(m_k, P_k)` (`w` sums to 1).
+fn collapse_dense(w: &[f64], ms: &[Array1<f64>], ps: &[Array2<f64>]) -> (Array1<f64>, Array2<f64>) {
+    let p = ms[0].len();
+    let mut m = Array1::<f64>::zeros(p);
+    for (wk, mk) in w.iter().zip(ms) {
+        m = m + mk * *wk;
+    }
+    let mut c = Array2::<f64>::zeros((p, p));
+    for ((wk, mk), pk) in w.iter().zip(ms).zip(ps) {
+        let e = mk - &m;
+        for a in 0..p {
+            for b in 0..p {
+                c[[a, b]] += wk * (pk[[a, b]] + e[a] * e[b]);
+            }
+        }
+    }
+    (m, c)
+}
+
+/// Kalman update of `N(m, P)` with the observed entries of `y` (NaN = missing)
+/// under regime `i`'s emission (built by [`hand_emission`]); returns the
+/// updated Gaussian and `log N(y_obs; C m + d, C P Cᵀ + R)` (0 if nothing observed).
+fn masked_update(
+    model: &SldsModel,
+    i: usize,
+    m: &Array1<f64>,
+    p: &Array2<f64>,
+    y: ndarray::ArrayView1<f64>,
+) -> (Array1<f64>, Array2<f64>, f64) {
+    let (c, d, r) = hand_emission(model, i);
+    let obs: Vec<usize> = (0..y.len()).filter(|&k| !y[k].is_nan()).collect();
+    if obs.is_empty() {
+        return (m.clone(), p.clone(), 0.0);
+    }
+    let ax = ndarray::Axis(0);
+    let co = c.select(ax, &obs);
+    let ro = r.select(ax, &obs).select(ndarray::Axis(1), &obs);
+    let e = y.select(ax, &obs) - co.dot(m) - d.select(ax, &obs);
+    let sy = co.dot(p).dot(&co.t()) + ro;
+    let k = spd_solve(&sy, &co.dot(p)).t().to_owned();
+    let mean = m + &k.dot(&e);
+    let cov = p - &k.dot(&co).dot(p);
+    let se = spd_solve(&sy, &e.clone().insert_axis(ndarray::Axis(1)));
+    let ll = -0.5
+        * (e.dot(&se.column(0))
+            + log_det_spd(&sy)
+            + obs.len() as f64 * (2.0 * std::f64::consts::PI).ln());
+    (mean, cov, ll)
+}
+
+/// Independent dense reference of the GPB filters (no resets), on the
+/// test's own stacking: `imm = true` is GPB1 / IMM (mix the `S` Gaussians
+/// with weights `∝ M_{t-1}[j] Z[j][i]`, then predict and update with
+/// regime `i`), `imm = false` is GPB2's filter (predict and update every
+/// pair `j → i`, weight `M_{t-1}[j] Z[j][i] L_{ji}`, collapse over `j`).
+pub fn ref_gpb_filter(model: &SldsModel, y: ArrayView2<f64>, imm: bool) -> RefFilter {
+    let (t, s, n) = (y.nrows(), model.num_regimes(), model.state_dim());
+    let z = model.chain.transition();
+    let predict = |i: usize, m: &Array1<f64>, p: &Array2<f64>| {
+        let (a, b, q) = hand_dynamics(model, i);
+        (a.dot(m) + &b, a.dot(p).dot(&a.t()) + &q)
+    };
+    let mut out = RefFilter {
+        loglik: 0.0,
+        marginals: Array2::zeros((t, s)),
+        mean: Array2::zeros((t, n)),
+    };
+    let mut ms: Vec<Array1<f64>> = Vec::new();
+    let mut ps: Vec<Array2<f64>> = Vec::new();
+    let mut w = vec![0.0; s];
+    for tt in 0..t {
+        let mut new_m = Vec::new();
+        let mut new_p = Vec::new();
+        let mut lw = vec![0.0; s];
+        for i in 0..s {
+            if tt == 0 {
+                let init = &model.initial[i];
+                let (m1, p1, l) = masked_update(model, i, &init.mean, &init.cov, y.row(0));
+                lw[i] = model.chain.pi0()[i] * l.exp();
+                new_m.push(m1);
+                new_p.push(p1);
+            } else if imm {
+                let col: Vec<f64> = (0..s).map(|j| w[j] * z[[j, i]]).collect();
+                let tot: f64 = col.iter().sum();
+                let cw: Vec<f64> = col.iter().map(|v| v / tot).collect();
+                let (mm, pm) = collapse_dense(&cw, &ms, &ps);
+                let (mp, pp) = predict(i, &mm, &pm);
+                let (m1, p1, l) = masked_update(model, i, &mp, &pp, y.row(tt));
+                lw[i] = tot * l.exp();
+                new_m.push(m1);
+                new_p.push(p1);
+            } else {
+                let mut hm = Vec::new();
+                let mut hp = Vec::new();
+                let mut hw = Vec::new();
+                for j in 0..s {
+                    let (mp, pp) = predict(i, &ms[j], &ps[j]);
+                    let (m1, p1, l) = masked_update(model, i, &mp, &pp, y.row(tt));
+                    hw.push(w[j] * z[[j, i]] * l.exp());
+                    hm.push(m1);
+                    hp.push(p1);
+                }
+                lw[i] = hw.iter().sum();
+                let cw: Vec<f64> = hw.iter().map(|v| v / lw[i]).collect();
+                let (m1, p1) = collapse_dense(&cw, &hm, &hp);
+                new_m.push(m1);
+                new_p.push(p1);
+            }
+        }
+        let inc: f64 = lw.iter().sum();
+        out.loglik += inc.ln();
+        for i in 0..s {
+            w[i] = lw[i] / inc;
+            out.marginals[[tt, i]] = w[i];
+            for a in 0..n {
+                out.mean[[tt, a]] += w[i] * new_m[i][a];
+            }
+        }
+        ms = new_m;
+        ps = new_p;
+    }
+    out
 }
