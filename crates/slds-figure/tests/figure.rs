@@ -1,6 +1,7 @@
 //! Forward kinematics, projection and the planar figure, against oracles built
 //! in the tests (known planar angles → 3-D skeleton → back to the angles;
 //! independent rotation matrices; finite differences).
+mod common;
 
 use ndarray::Array2;
 use proptest::prelude::*;
@@ -377,6 +378,7 @@ fn pose_strategy() -> impl Strategy<Value = (Vec<f64>, f64, [f64; 4])> {
 }
 
 proptest! {
+    #![proptest_config(common::proptest_config(256, concat!(env!("CARGO_MANIFEST_DIR"), "/proptest-regressions/figure.txt")))]
     #[test]
     fn jacobian_matches_central_differences((pose, x, l) in pose_strategy()) {
         let fig = PlanarFigure::new(LinkLengths { torso: l[0], neck_head: l[1], thigh: l[2], shin: l[3] }).unwrap();

@@ -25,7 +25,7 @@ fn assert_spd_all(name: &str, covs: &Array3<f64>) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(common::proptest_config(48, concat!(env!("CARGO_MANIFEST_DIR"), "/proptest-regressions/properties.txt")))]
 
     #[test]
     fn filter_smoother_well_posed(seed in 0u64..1_000_000, n in 1usize..5, m in 1usize..4, t in 1usize..30, miss in 0.0f64..0.5) {

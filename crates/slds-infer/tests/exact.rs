@@ -63,9 +63,9 @@ fn exact_matches_dense_enumeration_missing() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(12))]
+    #![proptest_config(common::proptest_config(32, concat!(env!("CARGO_MANIFEST_DIR"), "/proptest-regressions/exact.txt")))]
     #[test]
-    fn exact_matches_dense_prop(seed in 0u64..10_000, s in 1usize..4, n in 1usize..3, m in 1usize..3, order in 1usize..3, t in 1usize..5) {
-        check(seed, s, n, m, order, t, false);
+    fn exact_matches_dense_prop(seed in 0u64..10_000, s in 1usize..4, n in 1usize..3, m in 1usize..3, order in 1usize..3, t in 1usize..6, missing in any::<bool>()) {
+        check(seed, s, n, m, order, t, missing && t >= 2);
     }
 }

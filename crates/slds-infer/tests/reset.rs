@@ -118,7 +118,7 @@ fn resets_change_the_exact_posterior() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(12))]
+    #![proptest_config(common::proptest_config(12, concat!(env!("CARGO_MANIFEST_DIR"), "/proptest-regressions/reset.txt")))]
     #[test]
     fn exact_with_resets_matches_dense_prop(seed in 0u64..10_000, s0 in 1usize..3, s1 in 1usize..3, n in 1usize..3, m in 1usize..3, order in 1usize..3, t in 1usize..5) {
         check_exact(seed, &[s0, s1], n, m, order, t, false);
@@ -299,7 +299,7 @@ fn check_variational(
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(16))]
+    #![proptest_config(common::proptest_config(16, concat!(env!("CARGO_MANIFEST_DIR"), "/proptest-regressions/reset.txt")))]
     #[test]
     fn elbo_with_resets_bounds_and_is_monotone(seed in 0u64..10_000, s0 in 1usize..3, s1 in 1usize..3, n in 1usize..3, t in 2usize..7) {
         for init in [VariationalInit::Gpb2, VariationalInit::Hmm, VariationalInit::Uniform] {

@@ -1,4 +1,5 @@
 //! Variational engine: bound below log p(Y), monotone trace, close to exact from a GPB2 start.
+mod common;
 use proptest::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -64,7 +65,7 @@ fn check_sep(
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(16))]
+    #![proptest_config(common::proptest_config(16, concat!(env!("CARGO_MANIFEST_DIR"), "/proptest-regressions/variational.txt")))]
     #[test]
     fn elbo_bounds_and_is_monotone(seed in 0u64..10_000, s in 2usize..4, n in 1usize..3, order in 1usize..3, t in 2usize..7) {
         for init in [VariationalInit::Gpb2, VariationalInit::Hmm, VariationalInit::Uniform] {

@@ -1,4 +1,5 @@
 //! Persistence: exact round trips, the schema example, typed errors, fuzzing.
+mod common;
 
 use proptest::prelude::*;
 use rand::SeedableRng;
@@ -263,7 +264,7 @@ fn bincode_errors_are_typed() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(256, concat!(env!("CARGO_MANIFEST_DIR"), "/proptest-regressions/persist.txt")))]
 
     #[test]
     fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512), magic in any::<bool>()) {

@@ -296,7 +296,7 @@ fn sampled_transition_frequencies_match_z() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(common::proptest_config(64, concat!(env!("CARGO_MANIFEST_DIR"), "/proptest-regressions/chain_inference.txt")))]
     #[test]
     fn proptest_against_brute_force(seed in any::<u64>(), s in 1usize..4, t in 1usize..6, zeros in any::<bool>(), scale in 0.1f64..50.0) {
         let mut r = rng(seed);

@@ -189,3 +189,23 @@ pub fn block(c: &Array2<f64>, n: usize, t: usize, u: usize) -> Array2<f64> {
 pub fn sl3(a: &Array3<f64>, t: usize) -> Array2<f64> {
     a.slice(s![t, .., ..]).to_owned()
 }
+
+/// Reproducible proptest runs (issue 18): `cases` cases from a fixed seed
+/// (`PROPTEST_RNG_SEED` overrides it), the ChaCha generator, and failures
+/// persisted to (and replayed from) the committed file `file` under the
+/// crate's `proptest-regressions/`.
+pub fn proptest_config(cases: u32, file: &'static str) -> proptest::test_runner::Config {
+    use proptest::test_runner::{Config, FileFailurePersistence, RngAlgorithm, RngSeed};
+    let base = Config::default();
+    let rng_seed = match base.rng_seed {
+        RngSeed::Random => RngSeed::Fixed(0x5eed_0018),
+        fixed => fixed,
+    };
+    Config {
+        cases,
+        rng_seed,
+        rng_algorithm: RngAlgorithm::ChaCha,
+        failure_persistence: Some(Box::new(FileFailurePersistence::Direct(file))),
+        ..base
+    }
+}
