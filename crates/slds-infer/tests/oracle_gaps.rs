@@ -399,6 +399,12 @@ fn all_missing_data_gives_the_prior() {
         assert!(rel_err(&ex.state_cov, &b.cov) < 1e-8);
         let vb = run(EngineKind::Variational, &model, &y);
         assert!(vb.objective <= 1e-9, "variational ELBO {}", vb.objective);
+        println!(
+            "variational all-missing: ELBO {:.3e}, marginals {:.1e}, means {:.1e}",
+            vb.objective,
+            rel_err(&vb.switch_marginals, &prior),
+            rel_err(&vb.state_mean, &b.mean)
+        );
         let vi = run(EngineKind::Viterbi, &model, &y);
         let path = vi.map_path.clone().unwrap();
         assert_eq!(path, b.map_path);
