@@ -22,7 +22,9 @@ commands:
                   seeded sweep comparing every inference engine with exact
                   enumeration and with each other; fails on a broken tolerance
   fixtures [--check]
-                  regenerate the small committed fixtures (or check them)
+                  regenerate the committed fixtures (or check them): the CLI
+                  fixtures, and the converted CMU sequences of
+                  fixtures/cmu-sagittal when ../shared/mocap/cmu is present
   bench [ARGS]    run the criterion benches (release)
   deps            only make sure the system BLAS/LAPACK is installed
 ";

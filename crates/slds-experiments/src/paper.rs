@@ -90,7 +90,10 @@ pub struct Plan {
     pub join_radius: usize,
     /// Prior strengths of the variants with priors; the strength `κ` of
     /// the dynamics, `Q` and `R` priors is chosen per fold from `prior_grid`
-    /// by [`cv_prior_strength`] on the fold's training sequences.
+    /// by [`cv_prior_strength`] on the fold's training sequences, fitting the
+    /// learning configuration of the first variant (in the plan's order) that
+    /// has priors (`+ prior` in the full run, `all` in the quick one), and is
+    /// then used by every variant with priors.
     pub prior: PriorStrengths,
     /// Candidate prior strengths (pseudo-frames).
     pub prior_grid: Vec<f64>,
