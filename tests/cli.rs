@@ -1175,3 +1175,61 @@ fn bad_init_arguments_and_labels_files_exit_2_with_one_line() {
     lab(&mut c);
     fails(&mut c, &["l.csv", "cannot read labels"], Some(&out));
 }
+
+/// `slds fit --initial-state occupancy` writes the same dynamics as the
+/// default, with each regime's initial state replaced by what
+/// `slds::learn::occupancy_states` computes for the learned model on the
+/// training data (with the CLI's default engine, floor and weight threshold).
+/// The two regimes of the fixture circle different fixed points, (2, 1) and
+/// (−2, −1), so their occupancy means must lie on opposite sides.
+#[test]
+fn fit_initial_state_occupancy() {
+    let dir = tempfile::tempdir().unwrap();
+    let fit_to = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        ok(slds()
+            .arg("fit")
+            .arg(fixture("two_regime.csv"))
+            .args(["--restarts", "1", "--iters", "5", "--seed", "0", "--quiet"])
+            .args(extra)
+            .arg("--out")
+            .arg(&out));
+        slds::learn::load_model(&out).unwrap()
+    };
+    let learned = fit_to("learned.json", &[]);
+    let occ = fit_to("occ.json", &["--initial-state", "occupancy"]);
+    for (a, b) in learned.dynamics.iter().zip(&occ.dynamics) {
+        assert_eq!(a.a, b.a);
+        assert_eq!(a.q, b.q);
+    }
+    let y = slds::io::read_sequence(&fixture("two_regime.csv")).unwrap();
+    let expect = slds::learn::occupancy_states(
+        &learned,
+        &[y.view()],
+        &slds::infer::AnyEngine::from_name("gpb2").unwrap(),
+        slds::learn::DEFAULT_COV_FLOOR,
+        slds::learn::EmConfig::new(slds::infer::AnyEngine::from_name("gpb2").unwrap()).min_weight,
+    )
+    .unwrap();
+    for (got, want) in occ.initial.iter().zip(&expect.states) {
+        for (g, w) in got.mean.iter().zip(want.mean.iter()) {
+            assert!((g - w).abs() <= 1e-9 * (1.0 + w.abs()), "{g} vs {w}");
+        }
+        for (g, w) in got.cov.iter().zip(want.cov.iter()) {
+            assert!((g - w).abs() <= 1e-9 * (1.0 + w.abs()), "{g} vs {w}");
+        }
+    }
+    let mut xs: Vec<f64> = occ.initial.iter().map(|s| s.mean[0]).collect();
+    xs.sort_by(f64::total_cmp);
+    assert!(xs[0] < -1.0 && xs[1] > 1.0, "occupancy means {xs:?}");
+    assert_ne!(learned.initial[0].mean, occ.initial[0].mean);
+    fails(
+        slds()
+            .arg("fit")
+            .arg(fixture("two_regime.csv"))
+            .args(["--initial-state", "start", "--out"])
+            .arg(dir.path().join("x.json")),
+        &["--initial-state"],
+        Some(&dir.path().join("x.json")),
+    );
+}

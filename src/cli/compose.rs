@@ -19,7 +19,9 @@ Switch resets (--reset): a change of block draws the continuous state afresh fro
 regime's initial-state distribution (its `initial_state` mean and covariance) instead of \
 continuing the motion, so a splice of two recordings is not charged to either block's process \
 noise (Bracegirdle & Barber, AISTATS 2011). Stored in the model file's `reset` field and used by \
-every engine (variational: order 1 only).\n\n\
+every engine (variational: order 1 only). EM learns the initial state from where the training \
+recordings start (e.g. standing); to segment windows cut from recordings, fit the parts with \
+`slds fit --initial-state occupancy`, so that a reset enters a block where its motion usually is.\n\n\
 Emission: without --tie-emission the composite shares the emission only if all parts have an \
 identical one, else each regime keeps its part's C, d, R. With --tie-emission all parts must \
 have the same C and d (else an error names the part and regime), and the composite gets one \

@@ -99,6 +99,14 @@ pub struct FitArgs {
     // ---- issue 13: stable dynamics and priors (all off by default) ----
     #[command(flatten)]
     pub stable_prior: StablePriorArgs,
+    /// Initial state written to the model: `learned` (EM's, from where the training
+    /// sequences start) or `occupancy` (each regime's occupancy distribution on the
+    /// training sequences: where its state is while it is active; what a
+    /// switch-reset composite, `slds compose --reset`, should enter a block through
+    /// when it segments windows cut from recordings).
+    #[arg(long, default_value = "learned", value_parser = clap::builder::PossibleValuesParser::new(
+        ["learned", "occupancy"]))]
+    pub initial_state: String,
     /// Never draw a progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -416,10 +424,22 @@ pub fn run(a: FitArgs) -> Result<()> {
         );
         r.best
     };
+    let mut model = result.model.clone();
+    if a.initial_state == "occupancy" {
+        let occ = slds::learn::occupancy_states(
+            &model,
+            &views,
+            &em.inner().engine,
+            a.cov_floor,
+            em.inner().min_weight,
+        )
+        .map_err(|e| anyhow!("--initial-state occupancy on {}: {e}", training()))?;
+        model.initial = occ.states;
+    }
     common::save_model_file(
         &a.out,
         &ModelFile {
-            model: result.model.clone(),
+            model,
             blocks: None,
         },
     )?;
