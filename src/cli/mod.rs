@@ -36,7 +36,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    Fit(fit::FitArgs),
+    Fit(Box<fit::FitArgs>),
     Infer(infer::InferArgs),
     Sample(sample::SampleArgs),
     Segment(infer::SegmentArgs),
@@ -77,7 +77,7 @@ pub fn main() -> i32 {
         }
     };
     let result = match cli.command {
-        Command::Fit(a) => fit::run(a),
+        Command::Fit(a) => fit::run(*a),
         Command::Infer(a) => infer::run(a),
         Command::Sample(a) => sample::run(a),
         Command::Segment(a) => infer::run_segment(a),
