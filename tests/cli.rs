@@ -1233,3 +1233,82 @@ fn fit_initial_state_occupancy() {
         Some(&dir.path().join("x.json")),
     );
 }
+
+/// `slds fit --prior-cv`: the strength it reports choosing gives the same
+/// model as fitting with that strength given explicitly (every prior at κ,
+/// pooled mean); conflicting or unusable options fail with one line.
+#[test]
+fn fit_prior_cv_chooses_and_uses_a_strength() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(fixture("two_regime.csv")).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    let rows: Vec<&str> = lines.collect();
+    let halves = [dir.path().join("a.csv"), dir.path().join("b.csv")];
+    for (h, p) in halves.iter().enumerate() {
+        let part = &rows[h * rows.len() / 2..(h + 1) * rows.len() / 2];
+        std::fs::write(p, format!("{header}\n{}\n", part.join("\n"))).unwrap();
+    }
+    let base = ["--restarts", "1", "--iters", "4", "--seed", "0", "--quiet"];
+    let cv_out = dir.path().join("cv.json");
+    let o = slds()
+        .arg("fit")
+        .args(&halves)
+        .args(base)
+        .args(["--prior-cv", "0,10,1000000", "--out"])
+        .arg(&cv_out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8(o.stderr).unwrap();
+    assert!(o.status.success(), "{err}");
+    let chosen = err
+        .split("chosen κ = ")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no choice reported: {err}"))
+        .trim()
+        .to_string();
+    assert!(
+        ["0", "10", "1000000"].contains(&chosen.as_str()),
+        "{chosen}"
+    );
+    let explicit_out = dir.path().join("explicit.json");
+    let mut c = slds();
+    c.arg("fit").args(&halves).args(base);
+    if chosen != "0" {
+        c.args(["--prior-strength", &chosen, "--q-prior-strength", &chosen])
+            .args(["--r-prior-strength", &chosen, "--prior-mean", "pooled"]);
+    }
+    ok(c.arg("--out").arg(&explicit_out));
+    assert_eq!(
+        slds::learn::load_model(&cv_out).unwrap(),
+        slds::learn::load_model(&explicit_out).unwrap()
+    );
+    let x = dir.path().join("x.json");
+    fails(
+        slds()
+            .arg("fit")
+            .args(&halves)
+            .args(["--prior-cv", "1,10", "--prior-strength", "3", "--out"])
+            .arg(&x),
+        &["--prior-cv", "--prior-strength"],
+        Some(&x),
+    );
+    fails(
+        slds()
+            .arg("fit")
+            .arg(&halves[0])
+            .args(["--prior-cv", "1,10", "--out"])
+            .arg(&x),
+        &["--prior-cv", "at least 2 training sequences"],
+        Some(&x),
+    );
+    fails(
+        slds()
+            .arg("fit")
+            .args(&halves)
+            .args(["--prior-cv", "1,-1", "--out"])
+            .arg(&x),
+        &["--prior-cv", "-1"],
+        Some(&x),
+    );
+}

@@ -39,7 +39,11 @@ regime's spectral radius (a generalised M-step, EM stays monotone); --prior-stre
 --q-prior-strength, --r-prior-strength and --sticky turn EM into MAP-EM with conjugate priors \
 (matrix-normal inverse-Wishart on A_i, b_i, Q_i; inverse-Wishart on R; sticky Dirichlet on Z), \
 whose data-dependent parts are fixed from the first E-step. Example: --max-spectral-radius \
-0.999 --prior-strength 10 --prior-mean pooled --sticky 5."
+0.999 --prior-strength 10 --prior-mean pooled --sticky 5. --prior-cv 0,1,10,100,1000 chooses \
+one strength for all three priors by cross-validation over the training sequences instead.\n\n\
+Initial state (--initial-state): `learned` keeps EM's (where the training sequences start); \
+`occupancy` writes each regime's occupancy distribution (where its state is while it is \
+active), what a switch-reset composite (`slds compose --reset`) should enter a block through."
 )]
 pub struct FitArgs {
     /// Training sequences (CSV or NPY, T × M each; same M).
@@ -149,6 +153,19 @@ pub struct StablePriorArgs {
     /// expected self-transition counts; 0 = none.
     #[arg(long, value_name = "KAPPA", default_value_t = 0.0)]
     pub sticky: f64,
+    /// Choose the prior strength by cross-validation on the training sequences:
+    /// a comma-separated grid of κ (e.g. 0,1,10,100,1000), each tried as
+    /// --prior-strength, --q-prior-strength and --r-prior-strength at once
+    /// (dynamics prior mean --prior-mean, default pooled). Sequence j goes to
+    /// fold j mod --prior-cv-folds; each κ is fitted on all folds but one and
+    /// scored by the GPB2 log-likelihood of the held-out one; the best κ (ties:
+    /// the smaller) is used for the final fit. Needs at least as many training
+    /// sequences as folds; cannot be combined with explicit strengths.
+    #[arg(long, value_name = "GRID", value_delimiter = ',')]
+    pub prior_cv: Option<Vec<f64>>,
+    /// Number of folds of --prior-cv.
+    #[arg(long, value_name = "K", default_value_t = 2)]
+    pub prior_cv_folds: usize,
 }
 
 /// `--prior-mean` values.
@@ -206,10 +223,46 @@ impl StablePriorArgs {
                 },
             });
         }
-        if self.prior_mean.is_some() && self.prior_strength == 0.0 {
-            bail!("--prior-mean needs --prior-strength > 0");
+        if let Some(grid) = &self.prior_cv {
+            for (flag, v) in [
+                ("--prior-strength", self.prior_strength),
+                ("--q-prior-strength", self.q_prior_strength),
+                ("--r-prior-strength", self.r_prior_strength),
+            ] {
+                if v != 0.0 {
+                    bail!("--prior-cv chooses {flag} itself: give one or the other");
+                }
+            }
+            if grid.is_empty() {
+                bail!("--prior-cv needs at least one strength");
+            }
+            for &k in grid {
+                nonneg("--prior-cv", k)?;
+            }
+            if self.prior_cv_folds < 2 {
+                bail!(
+                    "--prior-cv-folds must be at least 2, got {}",
+                    self.prior_cv_folds
+                );
+            }
+            // Strengths are placeholders: `with_prior_strength` sets them per κ.
+            em = em.dynamics_prior(DynamicsPrior {
+                strength: 1.0,
+                mean: match self.prior_mean.unwrap_or(PriorMeanArg::Pooled) {
+                    PriorMeanArg::Zero => PriorMean::Zero,
+                    PriorMeanArg::Pooled => PriorMean::Pooled,
+                    PriorMeanArg::RandomWalk => PriorMean::RandomWalk,
+                },
+                q_strength: 1.0,
+                q_scale: match self.q_prior_scale.unwrap_or(QScaleArg::Pooled) {
+                    QScaleArg::Pooled => QPriorScale::Pooled,
+                    QScaleArg::Identity => QPriorScale::Identity,
+                },
+            });
+        } else if self.prior_mean.is_some() && self.prior_strength == 0.0 {
+            bail!("--prior-mean needs --prior-strength > 0 (or --prior-cv)");
         }
-        if self.q_prior_scale.is_some() && self.q_prior_strength == 0.0 {
+        if self.q_prior_scale.is_some() && self.q_prior_strength == 0.0 && self.prior_cv.is_none() {
             bail!("--q-prior-scale needs --q-prior-strength > 0");
         }
         Ok(em
@@ -393,6 +446,34 @@ pub fn run(a: FitArgs) -> Result<()> {
         })
         .check()
         .map_err(|e| anyhow!("fit options: {e}"))?;
+    let em = match &a.stable_prior.prior_cv {
+        None => em,
+        Some(grid) => {
+            let cv = slds::learn::cross_validate_prior_strength(
+                &views,
+                &init,
+                em.inner(),
+                grid,
+                a.stable_prior.prior_cv_folds,
+            )
+            .map_err(|e| anyhow!("--prior-cv: {e}"))?;
+            let scores: Vec<String> = cv
+                .grid
+                .iter()
+                .zip(&cv.scores)
+                .map(|(k, s)| format!("{k} {s:.6}"))
+                .collect();
+            eprintln!(
+                "slds: prior cross-validation (κ, held-out GPB2 log-likelihood per frame over {} frames): {}; chosen κ = {}",
+                cv.frames,
+                scores.join(", "),
+                cv.chosen
+            );
+            slds::learn::with_prior_strength(em.inner(), cv.chosen)
+                .check()
+                .map_err(|e| anyhow!("fit options: {e}"))?
+        }
+    };
     let training = || {
         a.sequences
             .iter()

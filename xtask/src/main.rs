@@ -26,6 +26,8 @@ commands:
                   fixtures, and the converted CMU sequences of
                   fixtures/cmu-sagittal when ../shared/mocap/cmu is present
   bench [ARGS]    run the criterion benches (release)
+  long-runs       the long (ignored) tests: 200 EM iterations per E-step engine
+                  on the shipped CMU sequences must stay finite (minutes)
   deps            only make sure the system BLAS/LAPACK is installed
 ";
 
@@ -56,6 +58,20 @@ fn run() -> Result<()> {
             status(c, "cargo bench")
         }
         "deps" => ensure_blas(),
+        "long-runs" => {
+            ensure_blas()?;
+            let mut c = cargo();
+            c.args([
+                "test",
+                "-p",
+                "slds-experiments",
+                "--",
+                "--ignored",
+                "--nocapture",
+            ])
+            .args(&rest);
+            status(c, "the long tests")
+        }
         "" | "help" | "-h" | "--help" => {
             print!("{USAGE}");
             Ok(())

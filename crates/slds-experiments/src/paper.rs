@@ -1454,4 +1454,111 @@ mod tests {
             );
         }
     }
+
+    /// Every number of a model is finite.
+    fn model_is_finite(m: &SldsModel) -> bool {
+        let fin = |a: &mut dyn Iterator<Item = &f64>| a.all(|v| v.is_finite());
+        let emissions: Vec<&slds_infer::Emission> =
+            (0..m.num_regimes()).map(|i| m.emission.get(i)).collect();
+        m.dynamics
+            .iter()
+            .all(|d| fin(&mut d.a.iter()) && fin(&mut d.b.iter()) && fin(&mut d.q.iter()))
+            && m.initial
+                .iter()
+                .all(|x| fin(&mut x.mean.iter()) && fin(&mut x.cov.iter()))
+            && emissions
+                .iter()
+                .all(|e| fin(&mut e.c.iter()) && fin(&mut e.d.iter()) && fin(&mut e.r.iter()))
+            && fin(&mut m.chain.transition().iter())
+            && fin(&mut m.chain.pi0().iter())
+    }
+
+    /// Issue 17 item 6: 200 EM iterations on the shipped CMU sequences (all
+    /// subjects, walks and jogs fitted as separate classes) with every
+    /// approximate E-step engine, S = 4, order 2, for the unconstrained
+    /// baseline and for the pipeline's default learning configuration
+    /// (stable, priors at their default strength, tied `R`): every fit
+    /// either runs the 200 iterations or stops at an exact fixed point
+    /// (`tol = 0`), and every objective of its trace and every parameter of
+    /// its model is finite. Long (minutes in release): `cargo xtask long-runs`.
+    #[test]
+    #[ignore = "long: run with `cargo xtask long-runs`"]
+    fn long_em_runs_stay_finite() {
+        let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/cmu-sagittal");
+        let corpus = load_corpus(&DataSource::Dir(dir), 1).unwrap();
+        let seqs: Vec<&MotionSequence> = corpus.sequences.iter().collect();
+        let st = Standardiser::fit(&seqs);
+        let data: Vec<Vec<Array2<f64>>> = (0..2)
+            .map(|c| {
+                seqs.iter()
+                    .filter(|q| class_of(q) == c)
+                    .map(|q| st.apply(q.data.view()))
+                    .collect()
+            })
+            .collect();
+        let views: Vec<Vec<ArrayView2<f64>>> = data
+            .iter()
+            .map(|d| d.iter().map(|a| a.view()).collect())
+            .collect();
+        let plan = Plan::new(false);
+        let keys = [LearnKey::default(), plan.default().learn];
+        let engines = ["gpb2", "viterbi", "variational"];
+        let jobs: Vec<(usize, &str)> = (0..keys.len())
+            .flat_map(|k| engines.iter().map(move |e| (k, *e)))
+            .collect();
+        let failures: Vec<String> = jobs
+            .par_iter()
+            .flat_map_iter(|&(k, en)| {
+                let key = keys[k];
+                let inits: Vec<SldsModel> = (0..2)
+                    .map(|c| initial_model(&plan, 0, c, 2, 4, &views[c], 1).unwrap())
+                    .collect();
+                let cfg = em_config(engine(en).unwrap(), key, 200, &plan.prior)
+                    .unwrap()
+                    .inner()
+                    .clone()
+                    .tol(0.0)
+                .check()
+                .unwrap();
+                let t0 = Instant::now();
+                let fits = fit_classes(key, inits, &views, &cfg);
+                let mut bad = Vec::new();
+                match fits {
+                    Err(e) => bad.push(format!("{key:?} {en}: EM failed: {e}")),
+                    Ok(fits) => {
+                        for (c, r) in fits.iter().enumerate() {
+                            let d = slds_learn::ModelDiagnostics::from_model(&r.model).unwrap();
+                            eprintln!(
+                                "long_em_runs_stay_finite: {key:?} {en} {}: {} iterations (converged {}), \
+                                 objective {:.3} -> {:.3}, max radius {:.3}, min eig Q {:.3e}, min eig R {:.3e}, {:.0} s",
+                                class_name(c),
+                                r.iterations,
+                                r.converged,
+                                r.trace[0].objective,
+                                r.final_objective(),
+                                d.max_spectral_radius,
+                                d.regimes
+                                    .iter()
+                                    .map(|g| g.q_eigenvalues[0])
+                                    .fold(f64::INFINITY, f64::min),
+                                d.r_eigenvalues.iter().map(|v| v[0]).fold(f64::INFINITY, f64::min),
+                                t0.elapsed().as_secs_f64()
+                            );
+                            if !(r.iterations == 200 || r.converged) {
+                                bad.push(format!("{key:?} {en} class {c}: stopped after {} iterations", r.iterations));
+                            }
+                            if let Some(k) = r.trace.iter().position(|x| !(x.objective.is_finite() && x.log_posterior.is_finite())) {
+                                bad.push(format!("{key:?} {en} class {c}: objective not finite at iteration {k}"));
+                            }
+                            if !model_is_finite(&r.model) {
+                                bad.push(format!("{key:?} {en} class {c}: a parameter is not finite"));
+                            }
+                        }
+                    }
+                }
+                bad
+            })
+            .collect();
+        assert!(failures.is_empty(), "{failures:#?}");
+    }
 }

@@ -62,6 +62,7 @@ mod mstep;
 pub mod occupancy;
 pub mod persist;
 pub mod prior;
+pub mod prior_cv;
 pub mod stable;
 pub mod tied;
 
@@ -80,5 +81,6 @@ pub use mstep::{Kept, KeptParam};
 pub use occupancy::{occupancy_states, Occupancy};
 pub use persist::{load_model, save_model, Block, ModelFile};
 pub use prior::{DynamicsPrior, PriorMean, QPriorScale, ResolvedPrior};
+pub use prior_cv::{cross_validate_prior_strength, with_prior_strength, PriorCvOutcome};
 pub use stable::{StableHow, StableOptions, StableReport};
 pub use tied::fit_tied_r;
