@@ -1264,8 +1264,8 @@ fn fit_prior_cv_chooses_and_uses_a_strength() {
     let chosen = err
         .split("chosen κ = ")
         .nth(1)
+        .and_then(|r| r.split_whitespace().next())
         .unwrap_or_else(|| panic!("no choice reported: {err}"))
-        .trim()
         .to_string();
     assert!(
         ["0", "10", "1000000"].contains(&chosen.as_str()),
@@ -1280,8 +1280,9 @@ fn fit_prior_cv_chooses_and_uses_a_strength() {
     }
     ok(c.arg("--out").arg(&explicit_out));
     assert_eq!(
-        slds::learn::load_model(&cv_out).unwrap(),
-        slds::learn::load_model(&explicit_out).unwrap()
+        std::fs::read(&cv_out).unwrap(),
+        std::fs::read(&explicit_out).unwrap(),
+        "the CV fit differs from the explicit fit with κ = {chosen}"
     );
     let x = dir.path().join("x.json");
     fails(

@@ -1457,20 +1457,22 @@ mod tests {
 
     /// Every number of a model is finite.
     fn model_is_finite(m: &SldsModel) -> bool {
-        let fin = |a: &mut dyn Iterator<Item = &f64>| a.all(|v| v.is_finite());
+        fn fin<'a>(mut it: impl Iterator<Item = &'a f64>) -> bool {
+            it.all(|v| v.is_finite())
+        }
         let emissions: Vec<&slds_infer::Emission> =
             (0..m.num_regimes()).map(|i| m.emission.get(i)).collect();
         m.dynamics
             .iter()
-            .all(|d| fin(&mut d.a.iter()) && fin(&mut d.b.iter()) && fin(&mut d.q.iter()))
+            .all(|d| fin(d.a.iter()) && fin(d.b.iter()) && fin(d.q.iter()))
             && m.initial
                 .iter()
-                .all(|x| fin(&mut x.mean.iter()) && fin(&mut x.cov.iter()))
+                .all(|x| fin(x.mean.iter()) && fin(x.cov.iter()))
             && emissions
                 .iter()
-                .all(|e| fin(&mut e.c.iter()) && fin(&mut e.d.iter()) && fin(&mut e.r.iter()))
-            && fin(&mut m.chain.transition().iter())
-            && fin(&mut m.chain.pi0().iter())
+                .all(|e| fin(e.c.iter()) && fin(e.d.iter()) && fin(e.r.iter()))
+            && fin(m.chain.transition().iter())
+            && fin(m.chain.pi0().iter())
     }
 
     /// Issue 17 item 6: 200 EM iterations on the shipped CMU sequences (all
