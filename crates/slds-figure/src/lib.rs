@@ -42,6 +42,7 @@ pub mod mocap;
 pub mod render;
 pub mod resample;
 pub mod synthetic;
+mod text;
 pub mod track;
 
 pub use dataset::{

@@ -3,15 +3,18 @@
 //! Everything is first laid out as a [`Scene`] (polylines, rectangles,
 //! circles, text in pixel coordinates), then written as SVG (by hand: plain
 //! XML) or rasterised with `plotters`' bitmap backend and encoded with `png`.
-//! **PNG output carries no text** (no font dependency); SVG output has titles,
-//! tick labels and legends. Files are written atomically: `<path>.tmp`, then
-//! a rename.
+//! Both carry the same text (titles, axis labels, ticks, legends): in PNGs it
+//! is drawn with DejaVu Sans, which the `dejavu` crate embeds, so renders need
+//! no system font and look the same on every machine. Files are written
+//! atomically ([`write_atomic`]).
 
 use crate::error::{FigureError, Result};
 use crate::figure::{integrate_velocity, MotionSequence, PlanarFigure, N_DOF, N_POINTS, TORSO_VX};
 use ndarray::ArrayView2;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+
+pub use crate::text::text_width;
 
 /// An RGB colour.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -97,7 +100,7 @@ pub enum Shape {
         /// Fill colour.
         fill: Rgb,
     },
-    /// Text (SVG only).
+    /// Text (SVG and PNG).
     Text {
         /// Baseline anchor point.
         pos: [f64; 2],
@@ -248,7 +251,7 @@ impl Scene {
                     };
                     let _ = writeln!(
                         s,
-                        r#"<text x="{:.2}" y="{:.2}" font-family="sans-serif" font-size="{:.1}" fill="{}" text-anchor="{}">{}</text>"#,
+                        r#"<text x="{:.2}" y="{:.2}" font-family="DejaVu Sans, sans-serif" font-size="{:.1}" fill="{}" text-anchor="{}">{}</text>"#,
                         pos[0],
                         pos[1],
                         size,
@@ -263,70 +266,101 @@ impl Scene {
         s
     }
 
-    /// The scene rasterised to RGB8 pixels (row-major, `width·height·3` bytes).
-    /// Text is not drawn.
+    /// The scene rasterised to RGB8 pixels (row-major, `width·height·3` bytes),
+    /// text included (DejaVu Sans, bundled; see [`text_width`]).
     pub fn to_rgb(&self) -> Result<Vec<u8>> {
-        use plotters::prelude::*;
         check_size(self.width, self.height)?;
-        let mut buf = vec![0u8; self.width as usize * self.height as usize * 3];
+        let bg = self.background;
+        let mut buf = [bg.0, bg.1, bg.2].repeat(self.width as usize * self.height as usize);
+        // Shapes are drawn in order: runs of non-text shapes by plotters,
+        // text in between by the glyph rasteriser.
+        let mut run_start = 0;
+        for (i, sh) in self.shapes.iter().enumerate() {
+            if let Shape::Text {
+                pos,
+                text,
+                size,
+                color,
+                anchor,
+            } = sh
+            {
+                self.draw_shapes(&mut buf, &self.shapes[run_start..i])?;
+                crate::text::draw_text(
+                    &mut buf,
+                    self.width,
+                    self.height,
+                    *pos,
+                    text,
+                    *size,
+                    *color,
+                    *anchor,
+                )?;
+                run_start = i + 1;
+            }
+        }
+        self.draw_shapes(&mut buf, &self.shapes[run_start..])?;
+        Ok(buf)
+    }
+
+    /// Draws non-text shapes onto `buf` with plotters' bitmap backend.
+    fn draw_shapes(&self, buf: &mut [u8], shapes: &[Shape]) -> Result<()> {
+        use plotters::prelude::*;
+        if shapes.is_empty() {
+            return Ok(());
+        }
         let err = |e: String| FigureError::Render {
             path: PathBuf::from("<memory>"),
             reason: e,
         };
-        {
-            let root =
-                BitMapBackend::with_buffer(&mut buf, (self.width, self.height)).into_drawing_area();
-            let c = |c: Rgb| RGBColor(c.0, c.1, c.2);
-            root.fill(&c(self.background))
-                .map_err(|e| err(e.to_string()))?;
-            let clamp = |v: f64| v.clamp(-1.0e6, 1.0e6).round() as i32;
-            for sh in &self.shapes {
-                match sh {
-                    Shape::Polyline {
-                        points,
-                        color,
-                        width,
-                    } => {
-                        if points.len() < 2 {
-                            continue;
-                        }
-                        let pts: Vec<(i32, i32)> =
-                            points.iter().map(|p| (clamp(p[0]), clamp(p[1]))).collect();
-                        let w = width.round().clamp(1.0, 100.0) as u32;
-                        root.draw(&PathElement::new(pts, c(*color).stroke_width(w)))
-                            .map_err(|e| err(e.to_string()))?;
+        let root = BitMapBackend::with_buffer(buf, (self.width, self.height)).into_drawing_area();
+        let c = |c: Rgb| RGBColor(c.0, c.1, c.2);
+        let clamp = |v: f64| v.clamp(-1.0e6, 1.0e6).round() as i32;
+        for sh in shapes {
+            match sh {
+                Shape::Polyline {
+                    points,
+                    color,
+                    width,
+                } => {
+                    if points.len() < 2 {
+                        continue;
                     }
-                    Shape::Rect { min, max, fill } => {
-                        root.draw(&Rectangle::new(
-                            [
-                                (clamp(min[0]), clamp(min[1])),
-                                (clamp(max[0]), clamp(max[1])),
-                            ],
-                            c(*fill).filled(),
-                        ))
+                    let pts: Vec<(i32, i32)> =
+                        points.iter().map(|p| (clamp(p[0]), clamp(p[1]))).collect();
+                    let w = width.round().clamp(1.0, 100.0) as u32;
+                    root.draw(&PathElement::new(pts, c(*color).stroke_width(w)))
                         .map_err(|e| err(e.to_string()))?;
-                    }
-                    Shape::Circle {
-                        center,
-                        radius,
-                        fill,
-                    } => {
-                        root.draw(&Circle::new(
-                            (clamp(center[0]), clamp(center[1])),
-                            radius.round().clamp(1.0, 1.0e4) as u32,
-                            c(*fill).filled(),
-                        ))
-                        .map_err(|e| err(e.to_string()))?;
-                    }
-                    Shape::Text { .. } => {}
                 }
+                Shape::Rect { min, max, fill } => {
+                    root.draw(&Rectangle::new(
+                        [
+                            (clamp(min[0]), clamp(min[1])),
+                            (clamp(max[0]), clamp(max[1])),
+                        ],
+                        c(*fill).filled(),
+                    ))
+                    .map_err(|e| err(e.to_string()))?;
+                }
+                Shape::Circle {
+                    center,
+                    radius,
+                    fill,
+                } => {
+                    root.draw(&Circle::new(
+                        (clamp(center[0]), clamp(center[1])),
+                        radius.round().clamp(1.0, 1.0e4) as u32,
+                        c(*fill).filled(),
+                    ))
+                    .map_err(|e| err(e.to_string()))?;
+                }
+                Shape::Text { .. } => {}
             }
-            root.present().map_err(|e| err(e.to_string()))?;
         }
-        Ok(buf)
+        root.present().map_err(|e| err(e.to_string()))?;
+        Ok(())
     }
 
-    /// The scene as PNG bytes (no text).
+    /// The scene as PNG bytes (text included).
     pub fn to_png(&self) -> Result<Vec<u8>> {
         let rgb = self.to_rgb()?;
         let mut out = Vec::new();
@@ -373,16 +407,26 @@ impl Scene {
     }
 }
 
-/// Writes `bytes` to `<path>.tmp` then renames it to `path`.
+/// Writes `bytes` to `path` atomically, as `slds::io::write_atomic` does: a
+/// uniquely named temporary file in the destination's directory, written,
+/// synced to disk, then renamed over `path`; on failure the temporary file is
+/// removed and `path` is untouched.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|e| FigureError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        FigureError::io(path, e)
-    })
+    use std::io::Write as _;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let io = |e: std::io::Error| FigureError::io(path, e);
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".slds-")
+        .suffix(".tmp")
+        .tempfile_in(&dir)
+        .map_err(io)?;
+    tmp.write_all(bytes).map_err(io)?;
+    tmp.as_file().sync_all().map_err(io)?;
+    tmp.persist(path).map_err(|e| io(e.error))?;
+    Ok(())
 }
 
 /// Options for stick-figure renders.
@@ -392,7 +436,7 @@ pub struct RenderOptions {
     pub width: u32,
     /// Height (px). Default 420.
     pub height: u32,
-    /// Title (SVG only). Default none.
+    /// Title. Default none.
     pub title: Option<String>,
     /// Stroke width of the links (px). Default 3.
     pub line_width: f64,
@@ -746,9 +790,9 @@ pub struct PlotOptions {
     pub width: u32,
     /// Height (px). Default 400.
     pub height: u32,
-    /// x-axis label (SVG only). Default "frame".
+    /// x-axis label. Default "frame".
     pub x_label: String,
-    /// y-axis label (SVG only). Default empty.
+    /// y-axis label. Default empty.
     pub y_label: String,
     /// x value of sample `i` is `x_start + i·x_step`. Default 0 and 1.
     pub x_start: f64,
@@ -961,7 +1005,7 @@ pub fn lines_scene(title: &str, series: &[(&str, &[f64])], opts: &PlotOptions) -
     Ok(scene)
 }
 
-/// Writes a line plot to `path` (`.svg`/`.png`; PNG without text).
+/// Writes a line plot to `path` (`.svg`/`.png`).
 pub fn plot_lines(
     path: &Path,
     title: &str,

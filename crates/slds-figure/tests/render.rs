@@ -1,4 +1,5 @@
-//! Renders: files exist, are written atomically, and are non-trivial.
+//! Renders: files exist, are written atomically, are non-trivial, and PNGs
+//! carry the text of their SVGs.
 
 mod common;
 
@@ -33,9 +34,16 @@ fn assert_svg(path: &Path, min_bytes: u64, needles: &[&str]) {
     for n in needles {
         assert!(s.contains(n), "{} lacks {n}", path.display());
     }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    assert!(!Path::new(&tmp).exists(), "temporary file left behind");
+    assert_no_temporaries(path.parent().unwrap());
+}
+
+/// The atomic writer leaves no temporary file behind.
+fn assert_no_temporaries(dir: &Path) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let name = e.unwrap().file_name();
+        let name = name.to_string_lossy();
+        assert!(!name.ends_with(".tmp"), "temporary file {name} left behind");
+    }
 }
 
 #[test]
@@ -217,4 +225,160 @@ fn render_errors() {
         &RenderOptions::default(),
     );
     assert!(matches!(e, Err(FigureError::Io { .. })));
+}
+
+/// Bounding box `(x0, y0, x1, y1)` (inclusive) of the pixels of an RGB8
+/// buffer that differ from white by more than `thresh` in some channel, within
+/// the box `within`; `None` when there is none.
+fn ink_box(
+    rgb: &[u8],
+    width: u32,
+    within: (u32, u32, u32, u32),
+    thresh: u8,
+) -> Option<(u32, u32, u32, u32)> {
+    let mut b: Option<(u32, u32, u32, u32)> = None;
+    for y in within.1..=within.3 {
+        for x in within.0..=within.2 {
+            let i = 3 * (y * width + x) as usize;
+            if rgb[i..i + 3].iter().any(|&v| v < 255 - thresh) {
+                b = Some(match b {
+                    None => (x, y, x, y),
+                    Some((a, c, d, e)) => (a.min(x), c.min(y), d.max(x), e.max(y)),
+                });
+            }
+        }
+    }
+    b
+}
+
+fn text_scene(text: &str, size: f64, x: f64, anchor: Anchor) -> Scene {
+    let mut s = Scene::new(400, 200, WHITE).unwrap();
+    s.shapes.push(Shape::Text {
+        pos: [x, 100.0],
+        text: text.into(),
+        size,
+        color: BLACK,
+        anchor,
+    });
+    s
+}
+
+/// The PNG's title is there: its box is not blank, and it differs from the
+/// same plot rendered with an empty title (issue 17, item 2).
+#[test]
+fn png_title_pixels_are_there() {
+    let a: Vec<f64> = (0..100).map(|t| (t as f64 * 0.1).sin()).collect();
+    let opts = PlotOptions::default(); // 800 × 400; the title is centred at y = 20
+    let with = lines_scene("Frame accuracy per splice", &[("sin", &a)], &opts).unwrap();
+    let without = lines_scene("", &[("sin", &a)], &opts).unwrap();
+    let (rw, ro) = (with.to_rgb().unwrap(), without.to_rgb().unwrap());
+    let title_box = (200, 0, 600, 26);
+    let ink = ink_box(&rw, 800, title_box, 100).expect("title box is blank in the PNG");
+    assert!(
+        ink_box(&ro, 800, title_box, 0).is_none(),
+        "empty title drew pixels"
+    );
+    // The ink spans a title-sized region around the centre, not one speck.
+    assert!(
+        ink.2 - ink.0 > 120 && ink.3 - ink.1 >= 9,
+        "title ink {ink:?}"
+    );
+    assert!(
+        (ink.0 + ink.2) / 2 >= 390 && (ink.0 + ink.2) / 2 <= 410,
+        "{ink:?}"
+    );
+    // Outside the title box the two renders are identical.
+    for y in 27..400u32 {
+        let r = (3 * y * 800) as usize..(3 * (y + 1) * 800) as usize;
+        assert_eq!(rw[r.clone()], ro[r], "row {y} differs");
+    }
+    // The file written through `save` decodes to the same pixels.
+    let out = tempfile::tempdir().unwrap();
+    let p = out.path().join("t.png");
+    with.save(&p).unwrap();
+    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&p).unwrap()));
+    let mut reader = dec.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(buf[..info.buffer_size()], rw[..]);
+    assert_no_temporaries(out.path());
+}
+
+/// Every text of a plot's SVG is drawn in its PNG: blanking any one text
+/// shape (title, tick, axis label, legend entry, strip name) changes the
+/// raster near that text's anchor.
+#[test]
+fn every_svg_text_is_in_the_png() {
+    let truth: Vec<usize> = (0..120).map(|t| usize::from(t >= 60)).collect();
+    let soft: Vec<f64> = (0..120).map(|t| t as f64 / 119.0).collect();
+    let opts = PlotOptions {
+        y_label: "P(jog)".into(),
+        ..Default::default()
+    };
+    let scenes = [
+        label_strips_scene("strips", &[("truth", &truth)], &[("gpb2", &soft)], &opts).unwrap(),
+        lines_scene("lines", &[("a", &soft), ("b", &soft[..60])], &opts).unwrap(),
+    ];
+    for scene in &scenes {
+        let full = scene.to_rgb().unwrap();
+        let svg = scene.to_svg();
+        let mut n = 0;
+        for (k, sh) in scene.shapes.iter().enumerate() {
+            let Shape::Text { text, pos, .. } = sh else {
+                continue;
+            };
+            n += 1;
+            assert!(svg.contains(&format!(">{text}<")), "SVG lacks {text}");
+            let mut blank = scene.clone();
+            if let Shape::Text { text, .. } = &mut blank.shapes[k] {
+                text.clear();
+            }
+            let other = blank.to_rgb().unwrap();
+            let w = scene.width as i64;
+            let near = |i: usize| {
+                let (x, y) = ((i / 3) as i64 % w, (i / 3) as i64 / w);
+                (x - pos[0] as i64).abs() < 300 && (y - pos[1] as i64).abs() < 20
+            };
+            let changed = (0..full.len())
+                .filter(|&i| full[i] != other[i])
+                .collect::<Vec<_>>();
+            assert!(changed.len() > 10, "text {text:?} not drawn in the PNG");
+            assert!(
+                changed.iter().all(|&i| near(i)),
+                "text {text:?} drawn elsewhere"
+            );
+        }
+        assert!(n >= 8, "only {n} texts");
+    }
+}
+
+/// Size, baseline and anchors against DejaVu Sans 2.37's own metrics (read
+/// from its `glyf`/`hmtx` tables): `H` spans x 201..1339 and y 0..1493 of
+/// 2048 units per em, advance 1540.
+#[test]
+fn png_text_metrics_match_the_font() {
+    let size = 40.0;
+    let u = size / 2048.0;
+    let rgb = text_scene("H", size, 100.0, Anchor::Start)
+        .to_rgb()
+        .unwrap();
+    let (x0, y0, x1, y1) = ink_box(&rgb, 400, (0, 0, 399, 199), 60).unwrap();
+    let close = |got: u32, want: f64| (got as f64 - want).abs() <= 1.0;
+    assert!(close(x0, 100.0 + 201.0 * u), "left {x0}");
+    assert!(close(x1, 100.0 + 1339.0 * u - 1.0), "right {x1}");
+    assert!(close(y0, 100.0 - 1493.0 * u), "top {y0}");
+    assert!(close(y1, 99.0), "bottom {y1} (baseline at y = 100)");
+    assert!((text_width("H", size).unwrap() - 1540.0 * u).abs() < 1e-3);
+    // Anchors shift the same ink by half and all of the advance width.
+    let w = text_width("Walk / jog 0.97", 14.0).unwrap();
+    let left = |a: Anchor| {
+        let rgb = text_scene("Walk / jog 0.97", 14.0, 200.0, a)
+            .to_rgb()
+            .unwrap();
+        ink_box(&rgb, 400, (0, 0, 399, 199), 60).unwrap().0 as f64
+    };
+    let (s, m, e) = (left(Anchor::Start), left(Anchor::Middle), left(Anchor::End));
+    assert!((s - m - w / 2.0).abs() <= 1.0, "{s} {m} {w}");
+    assert!((s - e - w).abs() <= 1.0, "{s} {e} {w}");
+    assert!(w > 80.0 && w < 120.0, "width {w}");
 }
