@@ -26,6 +26,42 @@ pub struct Corpus {
     pub source: String,
     /// True for the built-in synthetic corpus.
     pub synthetic: bool,
+    /// What kind of data it is.
+    pub kind: DataKind,
+}
+
+/// What kind of data a run used; the report's first line says which.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DataKind {
+    /// Real motion capture: the converted CMU sequences shipped in [`SHIPPED_DIR`].
+    Shipped,
+    /// Real motion capture read from raw ASF/AMC/BVH files (`--data DIR`).
+    Raw,
+    /// Real motion capture read from converted CSVs (`--data DIR`).
+    Converted,
+    /// The built-in synthetic corpus (`--synthetic`).
+    Synthetic,
+}
+
+impl DataKind {
+    /// The report's first line for this kind of data (`what`: the source line).
+    pub fn first_line(self, what: &str) -> String {
+        match self {
+            DataKind::Shipped => format!(
+                "Data: real CMU motion capture, the converted sequences shipped in `{SHIPPED_DIR}/`."
+            ),
+            DataKind::Raw => {
+                "Data: real motion capture, converted from the raw ASF/AMC/BVH files given with `--data`.".into()
+            }
+            DataKind::Converted => {
+                "Data: real motion capture, converted sequences (CSV) given with `--data`.".into()
+            }
+            DataKind::Synthetic => format!(
+                "**SYNTHETIC DATA**: this report was made from {what}, not from motion capture; run `cargo xtask paper` (no `--synthetic`) for the real CMU sequences."
+            ),
+        }
+    }
 }
 
 /// The shipped converted CMU sequences, relative to the workspace root.
@@ -116,6 +152,7 @@ pub fn load_corpus(source: &DataSource, seed: u64) -> Result<Corpus> {
                 ),
                 sequences: ds.sequences,
                 synthetic: true,
+                kind: DataKind::Synthetic,
             });
         }
     };
@@ -139,6 +176,16 @@ pub fn load_corpus(source: &DataSource, seed: u64) -> Result<Corpus> {
         }
         _ => dir.display().to_string(),
     };
+    let converted = ds.sequences.iter().all(|q| {
+        Path::new(&q.source)
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
+    });
+    let kind = match source {
+        DataSource::Shipped => DataKind::Shipped,
+        _ if converted => DataKind::Converted,
+        _ => DataKind::Raw,
+    };
     Ok(Corpus {
         source: format!(
             "CMU motion capture in {shown} ({} sequences, {} frames at {} Hz after resampling)",
@@ -148,6 +195,7 @@ pub fn load_corpus(source: &DataSource, seed: u64) -> Result<Corpus> {
         ),
         sequences: ds.sequences,
         synthetic: false,
+        kind,
     })
 }
 

@@ -346,6 +346,8 @@ pub struct SynthRecord {
 pub struct Results {
     /// Data source, one line.
     pub source: String,
+    /// What kind of data (shipped CMU sequences, raw files, converted files, synthetic).
+    pub data_kind: crate::data::DataKind,
     /// Whether the data are the built-in synthetic corpus.
     pub synthetic: bool,
     /// Seed.
@@ -840,6 +842,7 @@ pub fn run(args: &PaperArgs) -> Result<Results> {
         .collect();
     let results = Results {
         source: corpus.source.clone(),
+        data_kind: corpus.kind,
         synthetic: corpus.synthetic,
         seed: args.seed,
         quick: args.quick,
