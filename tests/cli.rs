@@ -260,6 +260,7 @@ fn infer_every_engine_matches_the_library() {
         ("gpb1", "approx_log_likelihood", false),
         ("gpb2", "approx_log_likelihood", false),
         ("variational", "elbo", false),
+        ("ec", "approx_log_likelihood", false),
     ] {
         let out = dir.path().join(format!("{engine}.json"));
         ok(slds()
@@ -455,6 +456,54 @@ fn sample_fit_infer_round_trip_recovers_the_regimes() {
             assert!(acc >= 0.9, "{engine}: accuracy {acc}");
         }
     }
+}
+
+/// `slds fit --engine ec` (EC as the E-step) and `slds infer --engine ec`
+/// recover the sampled regimes.
+#[test]
+fn fit_and_infer_with_ec() {
+    let dir = tempfile::tempdir().unwrap();
+    let y = dir.path().join("y.csv");
+    let s = dir.path().join("s.csv");
+    ok(slds()
+        .arg("sample")
+        .arg(fixture("two_regime.json"))
+        .args(["-T", "300", "--seed", "100", "--out"])
+        .arg(&y)
+        .arg("--states")
+        .arg(&s));
+    let model = dir.path().join("fitted.json");
+    let out = ok(slds()
+        .arg("fit")
+        .arg(&y)
+        .args([
+            "--regimes",
+            "2",
+            "--iters",
+            "10",
+            "--seed",
+            "1",
+            "--restarts",
+            "1",
+            "--engine",
+            "ec",
+            "--out",
+        ])
+        .arg(&model));
+    assert!(!out.contains("error"), "{out}");
+    let v: Value = serde_json::from_str(&ok(slds()
+        .arg("infer")
+        .arg(&model)
+        .arg(&y)
+        .args(["--engine", "ec"])))
+    .unwrap();
+    assert_eq!(v["engine"], "ec");
+    let labels: Vec<usize> = json_matrix(&v["switch_marginals"])
+        .iter()
+        .map(|r| if r[1] > r[0] { 1 } else { 0 })
+        .collect();
+    let acc = best_relabelled_accuracy(&labels, &states(&s), 2);
+    assert!(acc >= 0.9, "ec: accuracy {acc}");
 }
 
 #[test]

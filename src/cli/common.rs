@@ -72,6 +72,8 @@ pub enum EngineArg {
     Gpb2,
     /// Structured variational inference (docs/math.md §6).
     Variational,
+    /// Expectation Correction: GPB2 filter + Barber's smoother (docs/math.md §13).
+    Ec,
 }
 
 impl EngineArg {
@@ -84,6 +86,7 @@ impl EngineArg {
             EngineArg::Gpb1 => "gpb1",
             EngineArg::Gpb2 => "gpb2",
             EngineArg::Variational => "variational",
+            EngineArg::Ec => "ec",
         }
     }
 
@@ -94,7 +97,7 @@ impl EngineArg {
                 if model.num_regimes() != 1 {
                     bail!(
                         "--engine kalman needs a one-regime model, this one has {} regimes \
-                         (use exact, viterbi, gpb1, gpb2 or variational)",
+                         (use exact, viterbi, gpb1, gpb2, ec or variational)",
                         model.num_regimes()
                     );
                 }
@@ -105,6 +108,7 @@ impl EngineArg {
             EngineArg::Gpb1 => EngineKind::Gpb1,
             EngineArg::Gpb2 => EngineKind::Gpb2,
             EngineArg::Variational => EngineKind::Variational,
+            EngineArg::Ec => EngineKind::Ec,
         };
         if let (EngineKind::Variational, Some(n)) = (kind, max_sweeps) {
             let cfg = VariationalConfig::builder()

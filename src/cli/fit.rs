@@ -333,7 +333,7 @@ pub fn run(a: FitArgs) -> Result<()> {
             slds::infer::AnyEngine::from_name("exact")?
         }
         EngineArg::Gpb1 => bail!(
-            "--engine gpb1 cannot drive EM: it only filters (use gpb2, viterbi, variational or exact)"
+            "--engine gpb1 cannot drive EM: it only filters (use gpb2, ec, viterbi, variational or exact)"
         ),
         EngineArg::Variational => match a.max_sweeps {
             Some(n) => slds::infer::AnyEngine::Variational(

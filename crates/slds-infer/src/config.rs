@@ -75,6 +75,38 @@ pub struct Gpb1Config {}
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Gpb2Config {}
 
+/// How Expectation Correction averages `P(s_t | z_{t+1}, s_{t+1}, y_{0:t})`
+/// over `p(z_{t+1} | s_{t+1}, Y)` (docs/math.md §13).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EcAverage {
+    /// Average the numerator and the normaliser separately (Gaussian
+    /// integrals: the pair's predictive covariance plus the smoothed one).
+    #[default]
+    Covariance,
+    /// Evaluate at the smoothed mean (Barber's simplest approximation).
+    Mean,
+}
+
+/// Expectation Correction (Barber, JMLR 2006; docs/math.md §13): the GPB2
+/// forward filter with one Gaussian per regime and EC's backward pass (the
+/// Gaussian-sum version with `I > 1` components is not implemented).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EcConfig {
+    pub(crate) average: EcAverage,
+}
+
+impl EcConfig {
+    /// The configuration with the given averaging (no other options, so no builder).
+    pub fn new(average: EcAverage) -> Self {
+        EcConfig { average }
+    }
+    /// How the switch weights are averaged.
+    pub fn average(&self) -> EcAverage {
+        self.average
+    }
+}
+
 /// How the variational engine initialises the switch marginals `w`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

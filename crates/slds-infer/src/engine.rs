@@ -3,7 +3,9 @@
 use ndarray::{Array1, Array2, Array3, ArrayView2};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ExactConfig, Gpb1Config, Gpb2Config, VariationalConfig, ViterbiConfig};
+use crate::config::{
+    EcConfig, ExactConfig, Gpb1Config, Gpb2Config, VariationalConfig, ViterbiConfig,
+};
 use crate::{InferError, SldsModel};
 
 /// What an engine's `objective` is.
@@ -12,7 +14,7 @@ use crate::{InferError, SldsModel};
 pub enum ObjectiveKind {
     /// Exact `log p(Y)`.
     LogLikelihood,
-    /// An approximation of `log p(Y)` (GPB1, GPB2).
+    /// An approximation of `log p(Y)` (GPB1, GPB2, EC).
     ApproxLogLikelihood,
     /// `J_{T-1}[s*] ≈ max_s log p(s, Y)` (approximate Viterbi).
     ViterbiLogScore,
@@ -34,6 +36,8 @@ pub enum EngineKind {
     Gpb2,
     /// Structured variational inference.
     Variational,
+    /// Expectation Correction: the GPB2 filter and Barber's backward pass.
+    Ec,
 }
 
 impl EngineKind {
@@ -45,6 +49,7 @@ impl EngineKind {
             EngineKind::Gpb1 => "gpb1",
             EngineKind::Gpb2 => "gpb2",
             EngineKind::Variational => "variational",
+            EngineKind::Ec => "ec",
         }
     }
 }
@@ -64,6 +69,7 @@ impl std::str::FromStr for EngineKind {
             "gpb1" | "imm" => EngineKind::Gpb1,
             "gpb2" => EngineKind::Gpb2,
             "variational" => EngineKind::Variational,
+            "ec" | "expectation-correction" => EngineKind::Ec,
             _ => return Err(InferError::UnknownEngine(s.to_string())),
         })
     }
@@ -297,6 +303,8 @@ pub enum AnyEngine {
     Gpb2(Gpb2Config),
     /// Structured variational.
     Variational(VariationalConfig),
+    /// Expectation Correction.
+    Ec(EcConfig),
 }
 
 impl AnyEngine {
@@ -308,10 +316,11 @@ impl AnyEngine {
             EngineKind::Gpb1 => AnyEngine::Gpb1(Gpb1Config::default()),
             EngineKind::Gpb2 => AnyEngine::Gpb2(Gpb2Config::default()),
             EngineKind::Variational => AnyEngine::Variational(VariationalConfig::default()),
+            EngineKind::Ec => AnyEngine::Ec(EcConfig::default()),
         }
     }
 
-    /// Parse `"exact" | "viterbi" | "gpb1" | "gpb2" | "variational"` (default configs).
+    /// Parse `"exact" | "viterbi" | "gpb1" | "gpb2" | "variational" | "ec"` (default configs).
     pub fn from_name(name: &str) -> Result<Self, InferError> {
         Ok(Self::default_for(name.parse()?))
     }
@@ -332,6 +341,7 @@ impl Engine for AnyEngine {
             AnyEngine::Gpb1(_) => EngineKind::Gpb1,
             AnyEngine::Gpb2(_) => EngineKind::Gpb2,
             AnyEngine::Variational(_) => EngineKind::Variational,
+            AnyEngine::Ec(_) => EngineKind::Ec,
         }
     }
     fn infer(&self, model: &SldsModel, y: ArrayView2<f64>) -> Result<SldsPosterior, InferError> {
@@ -341,6 +351,7 @@ impl Engine for AnyEngine {
             AnyEngine::Gpb1(c) => c.infer(model, y),
             AnyEngine::Gpb2(c) => c.infer(model, y),
             AnyEngine::Variational(c) => c.infer(model, y),
+            AnyEngine::Ec(c) => c.infer(model, y),
         }
     }
 }

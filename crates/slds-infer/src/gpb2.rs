@@ -45,7 +45,7 @@
 
 use ndarray::{Array2, Array3, ArrayView1, ArrayView2};
 
-use crate::config::Gpb2Config;
+use crate::config::{EcAverage, Gpb2Config};
 use crate::engine::{Engine, EngineKind, ObjectiveKind, SldsPosterior, SuffStats};
 use crate::kern::{self, Ws};
 use crate::lds::second;
@@ -246,7 +246,31 @@ impl Engine for Gpb2Config {
     }
 }
 
+/// Which approximation of `P(s_t = j | s_{t+1} = k, Y)` the backward pass uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Backward {
+    /// Kim's `M_t[j] Z[j][k]` (or, with resets, the filter's pairwise posterior at `t+1`).
+    Kim,
+    /// Expectation Correction (docs/math.md §13): `M_t[j] Z[j][k]` times the
+    /// pair's predictive density of `z_{t+1}`, averaged over (or evaluated at
+    /// the mean of) `p(z_{t+1} | s_{t+1} = k, Y)`.
+    Ec(EcAverage),
+}
+
 pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosterior, InferError> {
+    smoother_run(prep, y, Backward::Kim)
+}
+
+/// The GPB2 forward filter and a backward pass with the weights of `backward`.
+pub(crate) fn smoother_run(
+    prep: Prepared,
+    y: ArrayView2<f64>,
+    backward: Backward,
+) -> Result<SldsPosterior, InferError> {
+    let (ec, average) = match backward {
+        Backward::Kim => (false, EcAverage::Mean),
+        Backward::Ec(a) => (true, a),
+    };
     let (s, n, p) = (prep.s, prep.n, prep.p);
     let pp = p * p;
     let pk = p * (p + 1) / 2;
@@ -257,7 +281,7 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
     let mut f_m = vec![0.0; t * s * p];
     let mut f_p = vec![0.0; t * s * pk];
     // reset models: the filter's pairwise log posterior log M2_t[j,i] at (t·S + j)·S + i
-    let pair_weights = core.prep.reset.is_some();
+    let pair_weights = core.prep.reset.is_some() && !ec;
     let mut f_pair = vec![f64::NEG_INFINITY; if pair_weights { t * s * s } else { 0 }];
     for tt in 0..t {
         let inc = core.step(y.row(tt))?;
@@ -319,6 +343,13 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
     let mut zpzp = vec![0.0; pp];
     let mut mix_m = vec![0.0; p];
     let mut mix_p = vec![0.0; pp];
+    // EC: every pair's prediction of z_{t+1}, kept for the RTS step, and the
+    // Cholesky factor / residual for its density
+    let npair = if ec { s * s } else { 0 };
+    let mut em = vec![0.0; npair * p];
+    let mut ep = vec![0.0; npair * pp];
+    let mut chol = vec![0.0; if ec { pp } else { 0 }];
+    let mut resid = vec![0.0; if ec { p } else { 0 }];
 
     let write_out = |tt: usize,
                      w: &[f64],
@@ -370,11 +401,62 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
                 &mut zz_next[k * pp..(k + 1) * pp],
             );
         }
+        // EC: predict every live pair (j → k) and evaluate its density at mˢ_{t+1|k}
+        if ec {
+            for j in 0..s {
+                for k in 0..s {
+                    let h = j * s + k;
+                    let prior = logm[j] + prep.log_z[j * s + k];
+                    if prior == f64::NEG_INFINITY {
+                        mst[h] = f64::NEG_INFINITY;
+                        continue;
+                    }
+                    if prep.is_reset(j, k) {
+                        em[h * p..(h + 1) * p].copy_from_slice(&prep.m0[k]);
+                        ep[h * pp..(h + 1) * pp].copy_from_slice(&prep.v0[k]);
+                    } else {
+                        prep.predict(
+                            k,
+                            &mut ws,
+                            &fm[j * p..(j + 1) * p],
+                            &fp_j[j * pp..(j + 1) * pp],
+                            &mut em[h * p..(h + 1) * p],
+                            &mut ep[h * pp..(h + 1) * pp],
+                        );
+                    }
+                    zzp.copy_from_slice(&ep[h * pp..(h + 1) * pp]);
+                    if average == EcAverage::Covariance {
+                        for a in 0..pp {
+                            zzp[a] += ps_next[k * pp + a];
+                        }
+                    }
+                    let ld = log_density(
+                        &ms_next[k * p..(k + 1) * p],
+                        &em[h * p..(h + 1) * p],
+                        &zzp,
+                        p,
+                        &mut chol,
+                        &mut resid,
+                    )
+                    .map_err(|pivot| {
+                        InferError::PredictedNotPositiveDefinite {
+                            t: tt + 1,
+                            regime: k,
+                            pivot,
+                        }
+                    })?;
+                    // mst holds the log weights until the softmax below
+                    mst[h] = prior + ld;
+                }
+            }
+        }
         // U[j,k] from the FILTERED weights M_t (Kim's approximation), or with
-        // resets the filter's pairwise posterior at t+1 (module docs)
+        // resets the filter's pairwise posterior at t+1 (module docs), or EC's
         for k in 0..s {
             for j in 0..s {
-                col[j] = if pair_weights {
+                col[j] = if ec {
+                    mst[j * s + k]
+                } else if pair_weights {
                     f_pair[((tt + 1) * s + j) * s + k]
                 } else {
                     logm[j] + prep.log_z[j * s + k]
@@ -403,14 +485,19 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
                     xi[[j, k]] += mst[h];
                     continue;
                 }
-                prep.predict(
-                    k,
-                    &mut ws,
-                    &fm[j * p..(j + 1) * p],
-                    &fp_j[j * pp..(j + 1) * pp],
-                    &mut pm_pred,
-                    &mut pp_pred,
-                );
+                if ec {
+                    pm_pred.copy_from_slice(&em[h * p..(h + 1) * p]);
+                    pp_pred.copy_from_slice(&ep[h * pp..(h + 1) * pp]);
+                } else {
+                    prep.predict(
+                        k,
+                        &mut ws,
+                        &fm[j * p..(j + 1) * p],
+                        &fp_j[j * pp..(j + 1) * pp],
+                        &mut pm_pred,
+                        &mut pp_pred,
+                    );
+                }
                 kern::rts(
                     &mut ws,
                     &fm[j * p..(j + 1) * p],
@@ -478,7 +565,7 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
     }
     stats.finish_init(&prep.m0, &prep.v0);
     Ok(SldsPosterior {
-        engine: EngineKind::Gpb2,
+        engine: if ec { EngineKind::Ec } else { EngineKind::Gpb2 },
         objective: loglik,
         objective_kind: ObjectiveKind::ApproxLogLikelihood,
         switch_marginals: sw,
@@ -491,4 +578,28 @@ pub(crate) fn gpb2_run(prep: Prepared, y: ArrayView2<f64>) -> Result<SldsPosteri
         stats: Some(stats),
         smoothed: true,
     })
+}
+
+/// `log N(x; m, P)` for `n`-dimensional `x` (scratch `chol: n × n`, `resid: n`);
+/// `Err(pivot)` if `P` is not positive definite.
+pub(crate) fn log_density(
+    x: &[f64],
+    m: &[f64],
+    p: &[f64],
+    n: usize,
+    chol: &mut [f64],
+    resid: &mut [f64],
+) -> Result<f64, usize> {
+    kern::cholesky(p, n, chol)?;
+    for a in 0..n {
+        resid[a] = x[a] - m[a];
+    }
+    kern::solve_lower(chol, n, resid, 1);
+    let mut q = 0.0;
+    let mut logdet = 0.0;
+    for a in 0..n {
+        q += resid[a] * resid[a];
+        logdet += chol[a * n + a].ln();
+    }
+    Ok(-0.5 * (n as f64 * kern::LN_2PI + q) - logdet)
 }

@@ -12,8 +12,9 @@
 //! * Engines, all behind the [`Engine`] trait and returning one
 //!   [`SldsPosterior`] record: exact enumeration ([`ExactConfig`]), approximate
 //!   Viterbi ([`ViterbiConfig`]), GPB2 filter + Kim smoother ([`Gpb2Config`]),
-//!   GPB1/IMM filter ([`Gpb1Config`]) and structured variational inference
-//!   ([`VariationalConfig`]); [`AnyEngine`] picks one by name.
+//!   GPB1/IMM filter ([`Gpb1Config`]), structured variational inference
+//!   ([`VariationalConfig`]) and Expectation Correction ([`EcConfig`]: the
+//!   GPB2 filter with Barber's backward pass); [`AnyEngine`] picks one by name.
 //! * [`online`]: step-by-step GPB2, GPB1 and Viterbi for trackers.
 //! * [`testing`]: random models and comparison helpers shared by the tests and
 //!   `cargo xtask check-engines`.
@@ -38,6 +39,7 @@
 #![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 
 pub mod config;
+mod ec;
 pub mod engine;
 mod error;
 mod exact;
@@ -52,8 +54,8 @@ mod variational;
 mod viterbi;
 
 pub use config::{
-    ExactConfig, ExactConfigBuilder, Gpb1Config, Gpb2Config, VariationalConfig,
-    VariationalConfigBuilder, VariationalInit, ViterbiConfig,
+    EcAverage, EcConfig, ExactConfig, ExactConfigBuilder, Gpb1Config, Gpb2Config,
+    VariationalConfig, VariationalConfigBuilder, VariationalInit, ViterbiConfig,
 };
 pub use engine::{AnyEngine, Engine, EngineKind, ObjectiveKind, SldsPosterior, SuffStats};
 pub use error::InferError;

@@ -276,7 +276,8 @@ impl std::fmt::Display for CheckReport {
 /// GPB1 last-step TV ≤ 0.15, |Δ log p| ≤ 0.3; variational (GPB2 start)
 /// TV ≤ 0.2 (mean-field is over-confident: cells of 3 models measured up to 0.16), with ELBO ≤ log p(Y) and a non-decreasing trace (the gap is reported, not bounded: it reached 3 nats mean at T = 12);
 /// Viterbi: score ≤ exact `max_s log p(s, Y)` (hard), TV = fraction of frames
-/// off the exact MAP path ≤ 0.2. Long runs (T = 2000): GPB2 vs variational TV ≤ 0.1.
+/// off the exact MAP path ≤ 0.2; EC (Expectation Correction) the tolerances of
+/// GPB2. Long runs (T = 2000): GPB2 vs variational TV ≤ 0.1, vs EC and Viterbi ≤ 0.2.
 /// Every `(S, N)` cell is also run on switch-reset composites of two blocks
 /// ([`random_reset_composite`], rows tagged `(reset)`) with the same
 /// tolerances; the variational engine only on the order-1 models there (it
@@ -304,7 +305,7 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
         for n in 1..=3usize {
             let tag = if reset { " (reset)" } else { "" };
             let mut acc: Vec<(String, [f64; 3], bool, usize)> =
-                ["gpb2", "gpb1", "variational", "viterbi"]
+                ["gpb2", "gpb1", "variational", "viterbi", "ec"]
                     .iter()
                     .map(|k| (format!("{k} vs exact{tag}"), [0.0; 3], true, 0))
                     .collect();
@@ -327,6 +328,7 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
                     EngineKind::Gpb1,
                     EngineKind::Variational,
                     EngineKind::Viterbi,
+                    EngineKind::Ec,
                 ]
                 .into_iter()
                 .enumerate()
@@ -387,6 +389,7 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
                 (0.15, 0.3),
                 (0.2, f64::INFINITY),
                 (0.2, f64::INFINITY),
+                (0.08, 0.1),
             ];
             for ((name, v, ok, count), (tt, tl)) in acc.into_iter().zip(tols) {
                 if count == 0 {
@@ -419,6 +422,7 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
         EngineKind::Variational,
         EngineKind::Viterbi,
         EngineKind::Gpb1,
+        EngineKind::Ec,
     ] {
         let post = AnyEngine::default_for(kind).infer(&model, y.view())?;
         let tv = if kind == EngineKind::Gpb1 {
