@@ -4,7 +4,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use slds_infer::testing::random_model;
 use slds_infer::{
-    Engine, Gpb1Config, Gpb2Config, VariationalConfig, VariationalInit, ViterbiConfig,
+    EcConfig, Engine, Gpb1Config, Gpb2Config, VariationalConfig, VariationalInit, ViterbiConfig,
 };
 
 fn engines(c: &mut Criterion) {
@@ -17,6 +17,9 @@ fn engines(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_with_input(BenchmarkId::new("gpb2_filter_smoother", &id), &y, |b, y| {
         b.iter(|| Gpb2Config::default().infer(&model, y.view()).unwrap())
+    });
+    g.bench_with_input(BenchmarkId::new("ec_filter_smoother", &id), &y, |b, y| {
+        b.iter(|| EcConfig::default().infer(&model, y.view()).unwrap())
     });
     g.bench_with_input(BenchmarkId::new("viterbi", &id), &y, |b, y| {
         b.iter(|| ViterbiConfig::default().infer(&model, y.view()).unwrap())

@@ -14,7 +14,7 @@
 //! over `p(z_{t+1} | s_{t+1} = k, Y)`, with
 //! `P(s_t = j | z_{t+1}, s_{t+1} = k, y_{0:t}) ∝ M_t[j] Z[j][k] N(z_{t+1}; m⁻_{jk}, P⁻_{jk})`
 //! (the pair's one-step prediction). The average over the Gaussian
-//! `N(mˢ_{t+1|k}, Pˢ_{t+1|k})` is approximated ([`EcAverage`]) either by
+//! `N(mˢ_{t+1|k}, Pˢ_{t+1|k})` is approximated ([`crate::EcAverage`]) either by
 //! averaging the unnormalised density, `N(mˢ_{t+1|k}; m⁻_{jk}, P⁻_{jk} + Pˢ_{t+1|k})`
 //! (the default), or, as in Barber's paper, by evaluating the integrand at the
 //! mean `z_{t+1} = mˢ_{t+1|k}`. On the random small models of `tests/ec.rs`
@@ -35,7 +35,7 @@
 
 use ndarray::ArrayView2;
 
-use crate::config::{EcAverage, EcConfig};
+use crate::config::EcConfig;
 use crate::engine::{Engine, EngineKind, SldsPosterior};
 use crate::gpb2::{smoother_run, Backward};
 use crate::model::Prepared;

@@ -163,7 +163,7 @@ pub enum InferError {
         reason: String,
     },
     /// An unknown engine name was parsed.
-    #[error("unknown engine `{0}` (expected exact, viterbi, gpb1, gpb2 or variational)")]
+    #[error("unknown engine `{0}` (expected exact, viterbi, gpb1, gpb2, variational or ec)")]
     UnknownEngine(String),
     /// A hypothesis posterior supplied to the online Viterbi API is malformed.
     #[error("online hypothesis (regime {regime}, prev {prev}): {reason}")]
