@@ -43,6 +43,7 @@ mod ec;
 pub mod engine;
 mod error;
 mod exact;
+pub mod gibbs;
 mod gpb1;
 mod gpb2;
 mod kern;
