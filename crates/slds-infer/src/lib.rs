@@ -16,6 +16,8 @@
 //!   ([`VariationalConfig`]) and Expectation Correction ([`EcConfig`]: the
 //!   GPB2 filter with Barber's backward pass); [`AnyEngine`] picks one by name.
 //! * [`online`]: step-by-step GPB2, GPB1 and Viterbi for trackers.
+//! * [`gibbs`]: a blocked Gibbs sampler (Monte Carlo reference with standard
+//!   errors and split-R̂; order 1, no resets).
 //! * [`testing`]: random models and comparison helpers shared by the tests and
 //!   `cargo xtask check-engines`.
 //!
