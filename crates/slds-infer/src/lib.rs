@@ -15,7 +15,8 @@
 //!   GPB1/IMM filter ([`Gpb1Config`]), structured variational inference
 //!   ([`VariationalConfig`]) and Expectation Correction ([`EcConfig`]: the
 //!   GPB2 filter with Barber's backward pass); [`AnyEngine`] picks one by name.
-//! * [`online`]: step-by-step GPB2, GPB1 and Viterbi for trackers.
+//! * [`online`]: step-by-step GPB2, GPB1, the Rao-Blackwellised particle
+//!   filter ([`online::OnlineRbpf`]) and Viterbi for trackers.
 //! * [`gibbs`]: a blocked Gibbs sampler (Monte Carlo reference with standard
 //!   errors and split-R̂; order 1, no resets).
 //! * [`testing`]: random models and comparison helpers shared by the tests and
@@ -52,6 +53,7 @@ mod kern;
 mod lds;
 pub mod model;
 pub mod online;
+mod rbpf;
 pub mod testing;
 mod variational;
 mod viterbi;

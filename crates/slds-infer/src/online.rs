@@ -1,4 +1,5 @@
-//! Step-by-step filters for trackers (paper §5): GPB2, GPB1/IMM and the
+//! Step-by-step filters for trackers (paper §5): GPB2, GPB1/IMM, the
+//! Rao-Blackwellised particle filter ([`OnlineRbpf`]) and the
 //! approximate Viterbi recursion with access to its `S²` predicted hypotheses.
 //!
 //! All means and covariances here are on the stacked state
@@ -12,6 +13,8 @@ use crate::kern;
 use crate::model::Prepared;
 use crate::viterbi::ViterbiCore;
 use crate::{InferError, SldsModel};
+
+pub use crate::rbpf::OnlineRbpf;
 
 /// Regime probabilities and per-regime / combined Gaussians after the last step.
 #[derive(Clone, Debug)]
