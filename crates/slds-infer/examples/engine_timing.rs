@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use slds_gauss::{Emission, Gaussian, Lgssm};
 use slds_infer::testing::random_model;
-use slds_infer::{Engine, Gpb1Config, Gpb2Config, ViterbiConfig};
+use slds_infer::{EcConfig, Engine, Gpb1Config, Gpb2Config, ViterbiConfig};
 
 fn cpu_ns() -> u64 {
     std::fs::read_to_string("/proc/thread-self/schedstat")
@@ -89,6 +89,44 @@ fn main() {
             std::hint::black_box(Gpb2Config::default().infer(&model, y.view()).unwrap());
         });
         println!("gpb2 S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+    }
+    if run("ec") {
+        let (w, c) = time(reps, t, || {
+            std::hint::black_box(EcConfig::default().infer(&model, y.view()).unwrap());
+        });
+        println!("ec S={s} N={n} M={m}: wall {w:.2} µs/step, cpu {c:.2} µs/step");
+    }
+    if run("gibbs") {
+        // one chain, 4 kept sweeps: the cost of one sweep per step
+        let g = slds_infer::gibbs::GibbsConfig::builder()
+            .chains(1)
+            .burn_in(0)
+            .samples(4)
+            .check()
+            .unwrap();
+        let (w, c) = time(reps, t, || {
+            std::hint::black_box(g.run(&model, y.view()).unwrap());
+        });
+        println!(
+            "gibbs S={s} N={n} M={m}: one sweep wall {:.2} µs/step, cpu {:.2} µs/step",
+            w / 4.0,
+            c / 4.0
+        );
+    }
+    if run("rbpf") {
+        let np = 100;
+        let (w, c) = time(reps, t, || {
+            let mut f = slds_infer::online::OnlineRbpf::new(&model, np, 0.5, 1).unwrap();
+            for row in y.rows() {
+                f.push(row).unwrap();
+            }
+            std::hint::black_box(f.log_likelihood());
+        });
+        println!(
+            "rbpf S={s} N={n} M={m}, {np} particles: wall {:.3} µs per particle-step, cpu {:.3}",
+            w / np as f64,
+            c / np as f64
+        );
     }
     if run("viterbi") {
         let (w, c) = time(reps, t, || {
