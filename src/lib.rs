@@ -11,8 +11,9 @@
 //! | [`learn`] | `slds-learn`: EM learning and model files |
 //! | [`figure`] | `slds-figure`: motion capture, the 8-DOF figure, tracking |
 //!
-//! It also has [`io`] (sequence files, atomic writes) and [`fixtures`] (the
-//! generator of the committed test fixtures).
+//! It also has [`io`] (sequence files, atomic writes), [`fitting`] (`slds fit`'s
+//! options as a library value, shared with the Python package) and [`fixtures`]
+//! (the generator of the committed test fixtures).
 //!
 //! ```no_run
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -30,6 +31,7 @@ pub use slds_infer as infer;
 pub use slds_learn as learn;
 pub use slds_markov as markov;
 
+pub mod fitting;
 pub mod io;
 
 pub mod fixtures;

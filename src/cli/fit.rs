@@ -4,11 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{anyhow, bail, Result};
 use ndarray::{Array2, ArrayView2};
+use slds::fitting::{FitOptions, Spelling};
 use slds::learn::persist::ModelFile;
-use slds::learn::{
-    fit, fit_with_restarts, initialise, EmConfig, FixedParams, InitConfig, InitMethod, Progress,
-    RestartMode,
-};
+use slds::learn::Progress;
 
 use super::common::{self, EngineArg};
 
@@ -171,75 +169,6 @@ pub enum QScaleArg {
     Identity,
 }
 
-impl StablePriorArgs {
-    /// Adds the options to `em`, with errors naming the flags.
-    fn apply(&self, mut em: EmConfig) -> Result<EmConfig> {
-        use slds::learn::{DynamicsPrior, PriorMean, QPriorScale};
-        let nonneg = |flag: &str, v: f64| -> Result<()> {
-            if !(v.is_finite() && v >= 0.0) {
-                bail!("{flag} must be a finite number >= 0, got {v}");
-            }
-            Ok(())
-        };
-        if let Some(r) = self.max_spectral_radius {
-            if !(r.is_finite() && r > 0.0) {
-                bail!("--max-spectral-radius must be a finite number > 0, got {r}");
-            }
-            em = em.max_spectral_radius(r);
-        }
-        nonneg("--prior-strength", self.prior_strength)?;
-        nonneg("--q-prior-strength", self.q_prior_strength)?;
-        nonneg("--r-prior-strength", self.r_prior_strength)?;
-        nonneg("--sticky", self.sticky)?;
-        if self.prior_strength > 0.0 || self.q_prior_strength > 0.0 {
-            em = em.dynamics_prior(DynamicsPrior {
-                strength: self.prior_strength,
-                mean: match self.prior_mean.unwrap_or(PriorMeanArg::Zero) {
-                    PriorMeanArg::Zero => PriorMean::Zero,
-                    PriorMeanArg::Pooled => PriorMean::Pooled,
-                    PriorMeanArg::RandomWalk => PriorMean::RandomWalk,
-                },
-                q_strength: self.q_prior_strength,
-                q_scale: match self.q_prior_scale.unwrap_or(QScaleArg::Pooled) {
-                    QScaleArg::Pooled => QPriorScale::Pooled,
-                    QScaleArg::Identity => QPriorScale::Identity,
-                },
-            });
-        }
-        if self.prior_mean.is_some() && self.prior_strength == 0.0 {
-            bail!("--prior-mean needs --prior-strength > 0");
-        }
-        if self.q_prior_scale.is_some() && self.q_prior_strength == 0.0 {
-            bail!("--q-prior-scale needs --q-prior-strength > 0");
-        }
-        Ok(em
-            .r_prior_strength(self.r_prior_strength)
-            .sticky(self.sticky))
-    }
-}
-
-fn parse_fixed(names: &[String]) -> Result<FixedParams> {
-    let mut f = FixedParams::default();
-    for n in names {
-        match n.trim().to_ascii_lowercase().as_str() {
-            "" | "none" => {}
-            "a" => f.a = true,
-            "b" => f.b = true,
-            "q" => f.q = true,
-            "z" => f.z = true,
-            "pi0" => f.pi0 = true,
-            "init" => f.init = true,
-            "c" => f.c = true,
-            "d" => f.d = true,
-            "r" => f.r = true,
-            other => bail!(
-                "--fix: unknown parameter group {other:?} (expected a, b, q, z, pi0, init, c, d, r or none)"
-            ),
-        }
-    }
-    Ok(f)
-}
-
 /// Reads `--labels`: one label per frame, sequences concatenated; splits it
 /// over the sequences (`lens`), naming the file and line of any bad entry.
 fn read_labels(path: &std::path::Path, lens: &[usize], regimes: usize) -> Result<Vec<Vec<usize>>> {
@@ -298,54 +227,58 @@ fn read_labels(path: &std::path::Path, lens: &[usize], regimes: usize) -> Result
 
 /// `slds fit`.
 pub fn run(a: FitArgs) -> Result<()> {
-    if a.regimes == 0 {
-        bail!("--regimes must be at least 1");
-    }
-    if a.order == 0 {
-        bail!("--order must be at least 1");
-    }
-    if a.restarts == 0 {
-        bail!("--restarts must be at least 1");
-    }
-    if !(a.init_sticky.is_finite() && a.init_sticky >= 0.0) {
-        bail!(
-            "--init-sticky must be finite and >= 0 (got {})",
-            a.init_sticky
-        );
-    }
-    let method = InitMethod::from_name(&a.init).expect("restricted by clap");
-    match (method, &a.labels) {
-        (InitMethod::Labels, None) => bail!("--init labels needs --labels FILE"),
-        (m, Some(_)) if m != InitMethod::Labels => {
-            bail!(
-                "--labels is only used with --init labels (got --init {})",
-                a.init
-            )
-        }
-        _ => {}
-    }
-    let fixed = parse_fixed(&a.fix)?;
-    let engine = match a.engine {
-        EngineArg::Kalman => {
-            if a.regimes != 1 {
-                bail!("--engine kalman needs --regimes 1 (got {})", a.regimes);
+    let sp = &a.stable_prior;
+    let mut opts = FitOptions {
+        regimes: a.regimes,
+        order: a.order,
+        engine: a.engine.name().to_string(),
+        fix: a.fix.clone(),
+        iters: a.iters,
+        tol: a.tol,
+        seed: a.seed,
+        restarts: a.restarts,
+        init: a.init.clone(),
+        labels: None,
+        init_sticky: a.init_sticky,
+        restart_mode: a.restart_mode.clone(),
+        max_sweeps: a.max_sweeps,
+        ridge: a.ridge,
+        cov_floor: a.cov_floor,
+        max_spectral_radius: sp.max_spectral_radius,
+        prior_strength: sp.prior_strength,
+        prior_mean: sp.prior_mean.map(|m| {
+            match m {
+                PriorMeanArg::Zero => "zero",
+                PriorMeanArg::Pooled => "pooled",
+                PriorMeanArg::RandomWalk => "random-walk",
             }
-            slds::infer::AnyEngine::from_name("exact")?
-        }
-        EngineArg::Gpb1 => bail!(
-            "--engine gpb1 cannot drive EM: it only filters (use gpb2, viterbi, variational or exact)"
-        ),
-        EngineArg::Variational => match a.max_sweeps {
-            Some(n) => slds::infer::AnyEngine::Variational(
-                slds::infer::VariationalConfig::builder()
-                    .max_sweeps(n)
-                    .check()
-                    .map_err(|err| anyhow!("--max-sweeps: {err}"))?,
-            ),
-            None => slds::infer::AnyEngine::from_name("variational")?,
+            .to_string()
+        }),
+        q_prior_strength: sp.q_prior_strength,
+        q_prior_scale: sp.q_prior_scale.map(|m| {
+            match m {
+                QScaleArg::Pooled => "pooled",
+                QScaleArg::Identity => "identity",
+            }
+            .to_string()
+        }),
+        r_prior_strength: sp.r_prior_strength,
+        sticky: sp.sticky,
+        initial_state: a.initial_state.clone(),
+        progress: if a.quiet {
+            Progress::Never
+        } else {
+            Progress::Auto
         },
-        other => slds::infer::AnyEngine::from_name(other.name())?,
     };
+    if opts.init == "labels" && a.labels.is_none() {
+        bail!("--init labels needs --labels FILE");
+    }
+    // Options first (before reading any file), with the CLI's flag names; the
+    // labels are read once the sequence lengths are known.
+    let mut pre = opts.clone();
+    pre.labels = a.labels.as_ref().map(|_| Vec::new());
+    pre.configure(Spelling::Cli).map_err(|e| anyhow!(e))?;
     let data: Vec<Array2<f64>> = a
         .sequences
         .iter()
@@ -363,54 +296,23 @@ pub fn run(a: FitArgs) -> Result<()> {
         }
     }
     let views: Vec<ArrayView2<f64>> = data.iter().map(|y| y.view()).collect();
-    let mut init = InitConfig::new(a.regimes, a.order);
-    init.method = method;
-    init.sticky = a.init_sticky;
-    init.restart_mode = if a.restart_mode == "reseed" {
-        RestartMode::Reseed
-    } else {
-        RestartMode::Explore
-    };
     if let Some(p) = &a.labels {
         let lens: Vec<usize> = data.iter().map(|y| y.nrows()).collect();
-        init.labels = Some(read_labels(p, &lens, a.regimes)?);
+        opts.labels = Some(read_labels(p, &lens, a.regimes)?);
     }
-    init.seed = a.seed;
-    init.ridge = a.ridge;
-    init.cov_floor = a.cov_floor;
-    let em = a
-        .stable_prior
-        .apply(EmConfig::new(engine))?
-        .max_iter(a.iters)
-        .tol(a.tol)
-        .fixed(fixed)
-        .ridge(a.ridge)
-        .cov_floor(a.cov_floor)
-        .progress(if a.quiet {
-            Progress::Never
-        } else {
-            Progress::Auto
-        })
-        .check()
-        .map_err(|e| anyhow!("fit options: {e}"))?;
-    let training = || {
-        a.sequences
+    let training = a
+        .sequences
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    let out = opts
+        .fit(&views, Spelling::Cli, &training)
+        .map_err(|e| anyhow!(e))?;
+    if opts.restarts > 1 {
+        let spread: Vec<String> = out
+            .restarts
             .iter()
-            .map(|p| p.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
-    let result = if a.restarts == 1 {
-        let (model, _report) = initialise(&views, &init)
-            .map_err(|e| anyhow!("initialisation ({}) on {}: {e}", a.init, training()))?;
-        fit(model, &views, &em).map_err(|e| anyhow!("EM on {}: {e}", training()))?
-    } else {
-        let r = fit_with_restarts(&views, &init, &em, a.restarts, a.seed)
-            .map_err(|e| anyhow!("EM on {}: {e}", training()))?;
-        let spread: Vec<String> = r
-            .inits
-            .iter()
-            .zip(&r.objectives)
             .enumerate()
             .map(|(k, (m, o))| match o {
                 Ok(v) => format!("{k} {} {v:.6}", m.name()),
@@ -420,26 +322,14 @@ pub fn run(a: FitArgs) -> Result<()> {
         eprintln!(
             "slds: restarts (index, init, final objective): {}; best {}",
             spread.join(", "),
-            r.best_restart
+            out.best_restart
         );
-        r.best
-    };
-    let mut model = result.model.clone();
-    if a.initial_state == "occupancy" {
-        let occ = slds::learn::occupancy_states(
-            &model,
-            &views,
-            &em.inner().engine,
-            a.cov_floor,
-            em.inner().min_weight,
-        )
-        .map_err(|e| anyhow!("--initial-state occupancy on {}: {e}", training()))?;
-        model.initial = occ.states;
     }
+    let result = out.result;
     common::save_model_file(
         &a.out,
         &ModelFile {
-            model,
+            model: result.model.clone(),
             blocks: None,
         },
     )?;

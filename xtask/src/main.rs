@@ -14,8 +14,9 @@ usage: cargo xtask <command> [args]
 
 commands:
   test            install check for OpenBLAS, then fmt --check, clippy -D warnings,
-                  cargo test --workspace, a short engine cross-check, and
-                  `paper --quick` on the real motion capture (CI runs this)
+                  cargo test --workspace, a short engine cross-check,
+                  `paper --quick` on the real motion capture, and `python`
+                  (CI runs this)
   paper [ARGS]    the paper's experiments (see `cargo xtask paper --help`)
   track [ARGS]    the tracking experiment alone
   check-engines [--short]
@@ -25,6 +26,13 @@ commands:
                   regenerate the committed fixtures (or check them): the CLI
                   fixtures, and the converted CMU sequences of
                   fixtures/cmu-sagittal when ../shared/mocap/cmu is present
+  python [--release]
+                  the Python package: a venv in target/py-venv (installs
+                  python3-venv with apt-get when root and missing), maturin,
+                  numpy, pytest, dask[distributed] from PyPI, builds the wheel
+                  of crates/slds-py (dev profile, shared with `cargo test`;
+                  --release for the distributable one), installs it, runs
+                  pytest on crates/slds-py/pytests
   bench [ARGS]    run the criterion benches (release)
   deps            only make sure the system BLAS/LAPACK is installed
 ";
@@ -56,6 +64,10 @@ fn run() -> Result<()> {
             status(c, "cargo bench")
         }
         "deps" => ensure_blas(),
+        "python" => {
+            ensure_blas()?;
+            python(&root, &rest)
+        }
         "" | "help" | "-h" | "--help" => {
             print!("{USAGE}");
             Ok(())
@@ -154,11 +166,143 @@ fn test(root: &Path, rest: &[String]) -> Result<()> {
             data.display()
         );
     }
+    let t = std::time::Instant::now();
+    println!("xtask: == python (wheel + pytest)");
+    python(root, &[])?;
+    println!("xtask: ok python ({:.0} s)", t.elapsed().as_secs_f64());
     println!(
         "xtask: all checks passed in {:.0} s",
         t0.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// `cargo xtask python`: venv, wheel, install, pytest (see the usage text).
+fn python(root: &Path, rest: &[String]) -> Result<()> {
+    let release = match rest {
+        [] => false,
+        [r] if r == "--release" => true,
+        other => bail!("`cargo xtask python` takes only --release (got {other:?})"),
+    };
+    let py = ensure_python()?;
+    let venv = root.join("target/py-venv");
+    let vpy = venv.join("bin/python");
+    if !vpy.exists() {
+        let mut c = Command::new(&py);
+        c.args(["-m", "venv"]).arg(&venv);
+        status(c, "python3 -m venv target/py-venv")?;
+    }
+    let mut pip = Command::new(&vpy);
+    pip.args([
+        "-m",
+        "pip",
+        "install",
+        "--quiet",
+        "maturin[patchelf]>=1.5,<2",
+        "numpy",
+        "pytest",
+        "dask[distributed]",
+    ]);
+    status(
+        pip,
+        "pip install maturin[patchelf] numpy pytest dask[distributed]",
+    )?;
+    let wheels = root.join("target/wheels");
+    // Old wheels would be picked up by the install below: start clean.
+    if wheels.is_dir() {
+        for e in std::fs::read_dir(&wheels)?.flatten() {
+            if e.path().extension().is_some_and(|x| x == "whl") {
+                std::fs::remove_file(e.path())?;
+            }
+        }
+    }
+    // maturin finds patchelf (to bundle OpenBLAS into the wheel) on PATH.
+    let path = std::env::var("PATH").unwrap_or_default();
+    let mut build = Command::new(venv.join("bin/maturin"));
+    build
+        .env("PATH", format!("{}:{path}", venv.join("bin").display()))
+        .args([
+            "build",
+            "--quiet",
+            "-m",
+            "crates/slds-py/Cargo.toml",
+            "--out",
+        ])
+        .arg(&wheels);
+    if release {
+        build.arg("--release");
+    } else {
+        build.args(["--profile", "dev"]);
+    }
+    step("maturin build", build)?;
+    let wheel = std::fs::read_dir(&wheels)?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|x| x == "whl"))
+        .context("maturin built no wheel in target/wheels")?;
+    let mut inst = Command::new(&vpy);
+    inst.args([
+        "-m",
+        "pip",
+        "install",
+        "--quiet",
+        "--force-reinstall",
+        "--no-deps",
+    ])
+    .arg(&wheel);
+    status(inst, "pip install the wheel")?;
+    // The tests compare with the command-line tool (dev profile, shared with `cargo test`).
+    let mut cli = cargo();
+    cli.args(["build", "--quiet", "-p", "slds", "--bin", "slds"]);
+    status(cli, "cargo build -p slds --bin slds")?;
+    let mut t = Command::new(&vpy);
+    t.env("SLDS_CLI", root.join("target/debug/slds")).args([
+        "-m",
+        "pytest",
+        "-q",
+        "crates/slds-py/pytests",
+    ]);
+    step("pytest crates/slds-py/pytests", t)
+}
+
+/// A Python 3 interpreter that can make virtual environments; installs
+/// `python3-venv` (and `python3` itself) with apt-get when running as root.
+fn ensure_python() -> Result<PathBuf> {
+    let works = |p: &str| {
+        Command::new(p)
+            .args(["-c", "import venv, ensurepip"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if works("python3") {
+        return Ok(PathBuf::from("python3"));
+    }
+    let is_root = Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+        .unwrap_or(false);
+    let has_apt = Command::new("apt-get").arg("--version").output().is_ok();
+    if is_root && has_apt {
+        println!("xtask: python3 with venv not found; installing python3-venv with apt-get");
+        let mut up = Command::new("apt-get");
+        up.args(["update", "-qq"]);
+        status(up, "apt-get update")?;
+        let mut inst = Command::new("apt-get");
+        inst.env("DEBIAN_FRONTEND", "noninteractive").args([
+            "install",
+            "-y",
+            "-qq",
+            "python3",
+            "python3-venv",
+            "python3-pip",
+        ]);
+        status(inst, "apt-get install python3 python3-venv python3-pip")?;
+        if works("python3") {
+            return Ok(PathBuf::from("python3"));
+        }
+    }
+    bail!("Python 3 with the venv module is required: install it (Debian/Ubuntu: `sudo apt-get install python3-venv`)")
 }
 
 fn step(name: &str, c: Command) -> Result<()> {

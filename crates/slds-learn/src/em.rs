@@ -481,7 +481,7 @@ pub fn fit(
                 (p.0.change, p.0.kept, p.0.stable)
             });
         if prior.is_none() {
-            prior = Some(resolve(c, &model, &accumulate(&model, &posts)?)?);
+            prior = Some(resolve(c, &model, &accumulate(&model, &posts)?.stats)?);
         }
         let Some(pr) = prior.as_ref() else {
             unreachable!("resolved above")
@@ -561,7 +561,7 @@ pub fn em_iteration(
 ) -> Result<EmStep, LearnError> {
     check_inputs(model, sequences, cfg)?;
     let (posts, objective, objective_kind) = e_step(&cfg.inner().engine, model, sequences, 1)?;
-    let prior = resolve(cfg.inner(), model, &accumulate(model, &posts)?)?;
+    let prior = resolve(cfg.inner(), model, &accumulate(model, &posts)?.stats)?;
     let lp = log_prior(&prior, model);
     let (model, info) = m_step(model, sequences, &posts, cfg, &prior)?;
     Ok(EmStep {

@@ -22,6 +22,9 @@
 //!   the dynamics, inverse-Wishart on `R`, sticky Dirichlet on `Z`);
 //! * [`diagnostics`]: spectral radii and covariance eigenvalues of a model
 //!   ([`ModelDiagnostics`]);
+//! * [`stats`]: additive, serialisable EM statistics ([`EmStats`], `+`), the
+//!   M-step from them ([`m_step_from_stats`]) and EM over any E-step that
+//!   returns them ([`fit_from_stats`]): the E-step spread over machines;
 //! * [`persist`]: model files in the shared JSON schema and in bincode with a
 //!   header ([`save_model`], [`load_model`], …).
 //!
@@ -63,6 +66,7 @@ pub mod occupancy;
 pub mod persist;
 pub mod prior;
 pub mod stable;
+pub mod stats;
 pub mod tied;
 
 pub use arhmm::{fit_arhmm, ArHmm, ArHmmConfig, ArHmmFit};
@@ -81,4 +85,5 @@ pub use occupancy::{occupancy_states, Occupancy};
 pub use persist::{load_model, save_model, Block, ModelFile};
 pub use prior::{DynamicsPrior, PriorMean, QPriorScale, ResolvedPrior};
 pub use stable::{StableHow, StableOptions, StableReport};
+pub use stats::{fit_from_stats, m_step_from_stats, EmStats, MStepSummary};
 pub use tied::fit_tied_r;

@@ -9,6 +9,7 @@ use crate::em::EmConfigChecked;
 use crate::linalg::{eig_floor, is_pd, solve_right_spd};
 use crate::prior::ResolvedPrior;
 use crate::stable::{constrain, StableOptions, StableReport};
+use crate::stats::{EmStats, EmissionStats, ResidualStats};
 use crate::LearnError;
 
 /// Which parameter group of a regime the M-step left unchanged for lack of weight.
@@ -85,11 +86,63 @@ pub(crate) fn m_step(
     cfg: &EmConfigChecked,
     prior: &ResolvedPrior,
 ) -> Result<(SldsModel, MStepInfo), LearnError> {
+    let stats = EmStats::collect(model, sequences, posts, cfg, false)?;
+    // In process the residuals of R are taken at the new C, d (needed when
+    // C or d is learned; equal to `stats.residual` when both are fixed).
+    let residual = |em: &slds_infer::Emission| {
+        let (acc, cnt) = r_statistics(em, model.state_dim(), sequences, posts);
+        ResidualStats { acc, cnt }
+    };
+    m_step_with(model, &stats, cfg, prior, Some(&residual))
+}
+
+/// The M-step of docs/math.md §7 from additive statistics alone (the
+/// distributed E-step's reduction, see [`crate::stats`]). Learning `R` together
+/// with `C` or `d` needs the residuals at the new `C, d`, which additive
+/// statistics taken at the old ones do not give: that combination is refused
+/// ([`LearnError::Unsupported`]).
+pub fn m_step_from_stats(
+    model: &SldsModel,
+    stats: &EmStats,
+    cfg: &EmConfigChecked,
+    prior: &ResolvedPrior,
+) -> Result<(SldsModel, MStepSummary), LearnError> {
+    stats.check_for(model, cfg)?;
+    let (m, info) = m_step_with(model, stats, cfg, prior, None)?;
+    Ok((
+        m,
+        MStepSummary {
+            param_change: info.change,
+            kept: info.kept,
+            stable: info.stable,
+        },
+    ))
+}
+
+/// What [`m_step_from_stats`] did besides the new model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MStepSummary {
+    /// Largest absolute parameter change.
+    pub param_change: f64,
+    /// Regimes whose parameters were kept for lack of weight.
+    pub kept: Vec<Kept>,
+    /// Regimes whose dynamics the spectral-radius bound changed.
+    pub stable: Vec<StableReport>,
+}
+
+type ResidualFn<'a> = &'a dyn Fn(&slds_infer::Emission) -> ResidualStats;
+
+fn m_step_with(
+    model: &SldsModel,
+    stats: &EmStats,
+    cfg: &EmConfigChecked,
+    prior: &ResolvedPrior,
+    residual: Option<ResidualFn<'_>>,
+) -> Result<(SldsModel, MStepInfo), LearnError> {
     let c = cfg.inner();
     let fixed = c.fixed;
     let (s, n, pdim) = (model.num_regimes(), model.state_dim(), model.stacked_dim());
-    let tot = accumulate(model, posts)?;
-    let st = &tot.stats;
+    let st = &stats.stats;
     let mut kept = Vec::new();
     let mut change = 0.0_f64;
     let mut new = model.clone();
@@ -303,7 +356,7 @@ pub(crate) fn m_step(
             for j in 0..s {
                 let row: Vec<f64> = (0..s)
                     .map(|i| {
-                        let v = tot.transitions[[j, i]] + c.dirichlet_alpha;
+                        let v = stats.transitions[[j, i]] + c.dirichlet_alpha;
                         if i == j && prior.sticky > 0.0 {
                             v + prior.sticky
                         } else {
@@ -388,41 +441,15 @@ pub(crate) fn m_step(
         let old_r = em.r.clone();
         let n1 = n + 1;
         if !fixed.c || !fixed.d {
-            // Per observed row k: H_k = Σ_{t: y_tk observed} E[x̃ x̃ᵀ], g_k = Σ y_tk E[x̃].
-            let mut h_all = vec![0.0; n1 * n1];
-            let mut h_miss = vec![vec![0.0; n1 * n1]; m];
-            let mut g = vec![0.0; m * n1];
-            let mut ht = vec![0.0; n1 * n1];
-            for (y, post) in sequences.iter().zip(posts) {
-                for t in 0..y.nrows() {
-                    let mu = post.state_mean.row(t);
-                    let cov = post.state_cov.index_axis(Axis(0), t);
-                    for a in 0..n {
-                        for b in 0..n {
-                            ht[a * n1 + b] = cov[[a, b]] + mu[a] * mu[b];
-                        }
-                        ht[a * n1 + n] = mu[a];
-                        ht[n * n1 + a] = mu[a];
-                    }
-                    ht[n * n1 + n] = 1.0;
-                    for (x, v) in h_all.iter_mut().zip(&ht) {
-                        *x += v;
-                    }
-                    for k in 0..m {
-                        let yk = y[[t, k]];
-                        if yk.is_nan() {
-                            for (x, v) in h_miss[k].iter_mut().zip(&ht) {
-                                *x += v;
-                            }
-                        } else {
-                            for a in 0..n {
-                                g[k * n1 + a] += yk * mu[a];
-                            }
-                            g[k * n1 + n] += yk;
-                        }
-                    }
-                }
-            }
+            let es = stats
+                .emission
+                .as_ref()
+                .ok_or_else(|| LearnError::Unsupported {
+                    reason:
+                        "the statistics hold no emission moments (collected with c and d fixed)"
+                            .into(),
+                })?;
+            let (h_all, h_miss, g) = (&es.h_all, &es.h_miss, &es.g);
             for k in 0..m {
                 let hk: Vec<f64> = h_all.iter().zip(&h_miss[k]).map(|(a, b)| a - b).collect();
                 let cnt = hk[n * n1 + n];
@@ -470,7 +497,21 @@ pub(crate) fn m_step(
             }
         }
         if !fixed.r {
-            let (acc, cnt) = r_statistics(em, n, sequences, posts);
+            let rs;
+            let ResidualStats { acc, cnt } = match residual {
+                Some(f) => {
+                    rs = f(em);
+                    &rs
+                }
+                None => stats
+                    .residual
+                    .as_ref()
+                    .ok_or_else(|| LearnError::Unsupported {
+                        reason: "learning r from additive statistics needs c and d fixed (the \
+                             residuals are taken at the current c, d)"
+                            .into(),
+                    })?,
+            };
             let mut r = vec![0.0; m * m];
             for k in 0..m {
                 for l in 0..m {
@@ -508,6 +549,53 @@ pub(crate) fn m_step(
             stable: stable_reports,
         },
     ))
+}
+
+/// The emission moments of the `C, d` update over `sequences` (docs/math.md §7):
+/// `h_all = Σ_t E[x̃ x̃ᵀ]` with `x̃ = [x; 1]`, `h_miss[k]` the same over the
+/// steps where `y_tk` is missing, `g[k] = Σ_{t: y_tk observed} y_tk E[x̃]`.
+pub(crate) fn emission_statistics(
+    n: usize,
+    m: usize,
+    sequences: &[ArrayView2<f64>],
+    posts: &[SldsPosterior],
+) -> EmissionStats {
+    let n1 = n + 1;
+    let mut h_all = vec![0.0; n1 * n1];
+    let mut h_miss = vec![vec![0.0; n1 * n1]; m];
+    let mut g = vec![0.0; m * n1];
+    let mut ht = vec![0.0; n1 * n1];
+    for (y, post) in sequences.iter().zip(posts) {
+        for t in 0..y.nrows() {
+            let mu = post.state_mean.row(t);
+            let cov = post.state_cov.index_axis(Axis(0), t);
+            for a in 0..n {
+                for b in 0..n {
+                    ht[a * n1 + b] = cov[[a, b]] + mu[a] * mu[b];
+                }
+                ht[a * n1 + n] = mu[a];
+                ht[n * n1 + a] = mu[a];
+            }
+            ht[n * n1 + n] = 1.0;
+            for (x, v) in h_all.iter_mut().zip(&ht) {
+                *x += v;
+            }
+            for k in 0..m {
+                let yk = y[[t, k]];
+                if yk.is_nan() {
+                    for (x, v) in h_miss[k].iter_mut().zip(&ht) {
+                        *x += v;
+                    }
+                } else {
+                    for a in 0..n {
+                        g[k * n1 + a] += yk * mu[a];
+                    }
+                    g[k * n1 + n] += yk;
+                }
+            }
+        }
+    }
+    EmissionStats { h_all, h_miss, g }
 }
 
 /// The residual statistics of the `R` update (docs/math.md §7): for every

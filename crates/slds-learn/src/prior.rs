@@ -78,7 +78,6 @@ use serde::{Deserialize, Serialize};
 use slds_infer::{EmissionSpec, SldsModel};
 
 use crate::linalg::{eig_floor, solve_right_spd};
-use crate::mstep::Totals;
 use crate::LearnError;
 
 /// Mean `M0` of the matrix-normal prior on `[A_i b_i]`.
@@ -198,12 +197,12 @@ pub struct ResolvedPrior {
     pub pi0_alpha: f64,
 }
 
-/// Resolve the priors of `cfg` for `model`, with the pooled statistics `tot` of
+/// Resolve the priors of `cfg` for `model`, with the pooled statistics `st` of
 /// the first E-step (see the module docs).
 pub(crate) fn resolve(
     cfg: &crate::EmConfig,
     model: &SldsModel,
-    tot: &Totals,
+    st: &slds_infer::SuffStats,
 ) -> Result<ResolvedPrior, LearnError> {
     let (n, pd) = (model.state_dim(), model.stacked_dim());
     let k1 = pd + 1;
@@ -211,7 +210,6 @@ pub(crate) fn resolve(
     let dynamics = match &cfg.dynamics_prior {
         None => None,
         Some(dp) => {
-            let st = &tot.stats;
             let w: f64 = st.w.sum();
             if !(w > 0.0) {
                 return Err(LearnError::data(

@@ -106,7 +106,7 @@ pub fn fit_tied_r(
             let started = pending[g].as_ref().map_or_else(Instant::now, |p| p.1);
             let (posts, obj, kind) = e_step(&c.engine, &models[g], &groups[g], iterations)?;
             if priors[g].is_none() {
-                let mut pr = resolve(c, &models[g], &accumulate(&models[g], &posts)?)?;
+                let mut pr = resolve(c, &models[g], &accumulate(&models[g], &posts)?.stats)?;
                 if g > 0 {
                     pr.r = None; // the shared R's prior is counted once
                 }
