@@ -263,7 +263,7 @@ where
     model.validate()?;
     let c = cfg.inner();
     let f = c.fixed;
-    if !f.r && !(f.c && f.d) {
+    if !(f.r || (f.c && f.d)) {
         return Err(LearnError::Unsupported {
             reason:
                 "EM from additive statistics learns r only with c and d fixed; fix r, or c and d"
