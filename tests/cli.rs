@@ -131,6 +131,14 @@ fn every_command_has_help_with_an_example() {
 }
 
 #[test]
+fn version_prints_the_package_version() {
+    for flag in ["--version", "-V"] {
+        let out = ok(slds().arg(flag));
+        assert_eq!(out.trim(), format!("slds {}", env!("CARGO_PKG_VERSION")));
+    }
+}
+
+#[test]
 fn info_describes_the_fixture_model() {
     let out = ok(slds().arg("info").arg(fixture("two_regime.json")));
     assert!(out.contains("regimes (S):       2"), "{out}");
