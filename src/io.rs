@@ -79,6 +79,24 @@ pub enum IoError {
         /// What went wrong.
         message: String,
     },
+    /// A labels file or label column has an empty label.
+    #[error("{path}: line {line}: empty label (every frame needs a label)")]
+    EmptyLabel {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+    },
+    /// The CSV has no header column of the requested name.
+    #[error("{path}: no column named {column:?} in the header (columns: {found})")]
+    NoSuchColumn {
+        /// The file.
+        path: PathBuf,
+        /// The requested column.
+        column: String,
+        /// The header's columns, comma separated (or "no header").
+        found: String,
+    },
     /// A value is infinite (`NaN` means missing; infinities are not allowed).
     #[error("{path}: row {row}, column {col}: value is infinite")]
     Infinite {
@@ -202,6 +220,154 @@ pub fn parse_csv(path: &Path, bytes: &[u8]) -> Result<Array2<f64>, IoError> {
         });
     }
     Ok(Array2::from_shape_vec((nrows, ncols), data).expect("row lengths checked"))
+}
+
+/// Reads a labels file: one label (any text without commas) per frame, one
+/// frame per line, `#` comments and blank lines skipped. If a field of the
+/// first line is `label` (any case), that line is a header and its `label`
+/// column is used; otherwise every line's first field is the label.
+pub fn read_labels(path: &Path) -> Result<Vec<String>, IoError> {
+    let bytes = std::fs::read(path).map_err(io_err(path))?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .from_reader(&bytes[..]);
+    let mut col = 0;
+    let mut first = true;
+    let mut out = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.map_err(|e| IoError::Csv {
+            path: path.to_path_buf(),
+            line: e.position().map(|p| p.line() as usize).unwrap_or(0),
+            message: e.to_string(),
+        })?;
+        let line = rec.position().map(|p| p.line() as usize).unwrap_or(0);
+        if rec.len() == 1 && rec[0].trim().is_empty() {
+            continue;
+        }
+        if first {
+            first = false;
+            if let Some(c) = rec.iter().position(|f| f.eq_ignore_ascii_case("label")) {
+                col = c;
+                continue;
+            }
+        }
+        let f = rec.get(col).unwrap_or("").trim();
+        if f.is_empty() {
+            return Err(IoError::EmptyLabel {
+                path: path.to_path_buf(),
+                line,
+            });
+        }
+        out.push(f.to_string());
+    }
+    if out.is_empty() {
+        return Err(IoError::Empty {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(out)
+}
+
+/// Reads a CSV sequence whose header names a label column `column`: returns
+/// the other columns as the sequence (parsed as by [`read_sequence`]) and the
+/// column's labels, one per row.
+pub fn read_sequence_with_labels(
+    path: &Path,
+    column: &str,
+) -> Result<(Array2<f64>, Vec<String>), IoError> {
+    let bytes = std::fs::read(path).map_err(io_err(path))?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .from_reader(&bytes[..]);
+    let mut header: Option<Vec<String>> = None;
+    let mut col = 0;
+    let mut labels = Vec::new();
+    let mut text = String::new();
+    let mut written = 0usize; // lines in `text`
+    for rec in rdr.records() {
+        let rec = rec.map_err(|e| IoError::Csv {
+            path: path.to_path_buf(),
+            line: e.position().map(|p| p.line() as usize).unwrap_or(0),
+            message: e.to_string(),
+        })?;
+        let line = rec.position().map(|p| p.line() as usize).unwrap_or(0);
+        if rec.len() == 1 && rec[0].trim().is_empty() {
+            continue;
+        }
+        let Some(h) = &header else {
+            let h: Vec<String> = rec.iter().map(str::to_string).collect();
+            col = h.iter().position(|f| f == column).ok_or_else(|| IoError::NoSuchColumn {
+                path: path.to_path_buf(),
+                column: column.to_string(),
+                found: if rec.iter().all(|f| parse_field(f).is_some()) {
+                    "no header".into()
+                } else {
+                    h.join(", ")
+                },
+            })?;
+            text.push_str(
+                &h.iter()
+                    .enumerate()
+                    .filter(|(k, _)| *k != col)
+                    .map(|(_, f)| f.as_str())
+                    .collect::<Vec<_>>()
+                    .join(","),
+            );
+            text.push('\n');
+            written = line;
+            while written > 1 && text.lines().count() < written {
+                text.insert_str(0, "#\n");
+            }
+            header = Some(h);
+            continue;
+        };
+        if rec.len() != h.len() {
+            return Err(IoError::Ragged {
+                path: path.to_path_buf(),
+                line,
+                expected: h.len(),
+                found: rec.len(),
+            });
+        }
+        let l = rec[col].trim();
+        if l.is_empty() {
+            return Err(IoError::EmptyLabel {
+                path: path.to_path_buf(),
+                line,
+            });
+        }
+        labels.push(l.to_string());
+        // Keep the line numbering of the original file for parse errors.
+        while written + 1 < line {
+            text.push_str("#\n");
+            written += 1;
+        }
+        written += 1;
+        text.push_str(
+            &rec.iter()
+                .enumerate()
+                .filter(|(k, _)| *k != col)
+                .map(|(_, f)| f)
+                .collect::<Vec<_>>()
+                .join(","),
+        );
+        text.push('\n');
+    }
+    let a = parse_csv(path, text.as_bytes())?;
+    if let Some(((r, c), _)) = a.indexed_iter().find(|(_, v)| v.is_infinite()) {
+        return Err(IoError::Infinite {
+            path: path.to_path_buf(),
+            row: r + 1,
+            col: c + 1,
+        });
+    }
+    Ok((a, labels))
 }
 
 /// Formats a `T × M` array as CSV text with an optional header (missing values as `NaN`).
@@ -330,6 +496,39 @@ mod tests {
         assert_eq!(b[[1, 2]], 6.0);
         std::fs::write(&f, &buf[..buf.len() / 2]).unwrap();
         assert!(matches!(read_sequence(&f), Err(IoError::Npy { .. })));
+    }
+
+    #[test]
+    fn labels_files_and_label_columns() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("l.csv");
+        std::fs::write(&f, "frame,label\n0,walk\n1,walk\n\n2,run\n").unwrap();
+        assert_eq!(read_labels(&f).unwrap(), ["walk", "walk", "run"]);
+        std::fs::write(&f, "walk\nrun\n").unwrap();
+        assert_eq!(read_labels(&f).unwrap(), ["walk", "run"]);
+        std::fs::write(&f, "label\nwalk\n\"\"\n").unwrap();
+        assert!(matches!(
+            read_labels(&f),
+            Err(IoError::EmptyLabel { line: 3, .. })
+        ));
+        let g = dir.path().join("y.csv");
+        std::fs::write(&g, "a,class,b\n1,walk,2\n# c\n3,run,x\n").unwrap();
+        match read_sequence_with_labels(&g, "class") {
+            Err(IoError::NotANumber {
+                line: 4, field: 2, ..
+            }) => {}
+            other => panic!("unexpected {other:?}"),
+        }
+        std::fs::write(&g, "a,class,b\n1,walk,2\n3,run,NaN\n").unwrap();
+        let (y, l) = read_sequence_with_labels(&g, "class").unwrap();
+        assert_eq!(y.dim(), (2, 2));
+        assert_eq!(y[[1, 0]], 3.0);
+        assert!(y[[1, 1]].is_nan());
+        assert_eq!(l, ["walk", "run"]);
+        assert!(matches!(
+            read_sequence_with_labels(&g, "label"),
+            Err(IoError::NoSuchColumn { .. })
+        ));
     }
 
     #[test]

@@ -1103,7 +1103,7 @@ fn fit_init_arhmm_and_labels_end_to_end() {
     ok(slds()
         .arg("fit")
         .args(&seqs)
-        .args(["--init", "labels", "--labels"])
+        .args(["--init", "labels", "--init-labels"])
         .arg(&both)
         .args(["--iters", "2", "--quiet", "--out"])
         .arg(&lab_model));
@@ -1128,13 +1128,13 @@ fn bad_init_arguments_and_labels_files_exit_2_with_one_line() {
     );
     fails(
         fit().args(["--init", "labels"]),
-        &["--init labels needs --labels"],
+        &["--init labels needs --init-labels"],
         Some(&out),
     );
     let labels = dir.path().join("l.csv");
     fails(
-        fit().args(["--init", "arhmm", "--labels"]).arg(&labels),
-        &["--labels is only used with --init labels"],
+        fit().args(["--init", "arhmm", "--init-labels"]).arg(&labels),
+        &["--init-labels is only used with --init labels"],
         Some(&out),
     );
     fails(
@@ -1144,7 +1144,7 @@ fn bad_init_arguments_and_labels_files_exit_2_with_one_line() {
     );
     let write = |rows: &[String]| std::fs::write(&labels, rows.join("\n")).unwrap();
     let lab = |cmd: &mut Command| {
-        cmd.args(["--init", "labels", "--labels"]).arg(&labels);
+        cmd.args(["--init", "labels", "--init-labels"]).arg(&labels);
     };
     // too short
     write(&vec!["0".to_string(); frames - 1]);
@@ -1239,5 +1239,375 @@ fn fit_initial_state_occupancy() {
             .arg(dir.path().join("x.json")),
         &["--initial-state"],
         Some(&dir.path().join("x.json")),
+    );
+}
+
+/// A shipped CMU sequence (`fixtures/cmu-sagittal/`): its header and rows.
+fn cmu(name: &str) -> (String, Vec<String>) {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/cmu-sagittal")
+        .join(format!("{name}.csv"));
+    let text = std::fs::read_to_string(p).unwrap();
+    let mut lines = text.lines().map(str::to_string);
+    let header = lines.next().unwrap();
+    (header, lines.filter(|l| !l.trim().is_empty()).collect())
+}
+
+/// Splices CMU trials into one sequence file and its labels file.
+fn splice(dir: &Path, name: &str, parts: &[(&str, &str)]) -> (PathBuf, PathBuf, usize) {
+    let (mut rows, mut labels) = (Vec::new(), vec!["label".to_string()]);
+    let mut header = String::new();
+    for (trial, label) in parts {
+        let (h, r) = cmu(trial);
+        header = h;
+        labels.extend(std::iter::repeat_n(label.to_string(), r.len()));
+        rows.extend(r);
+    }
+    let y = dir.join(format!("{name}.csv"));
+    let l = dir.join(format!("{name}_labels.csv"));
+    let n = rows.len();
+    std::fs::write(&y, format!("{header}\n{}\n", rows.join("\n"))).unwrap();
+    std::fs::write(&l, labels.join("\n") + "\n").unwrap();
+    (y, l, n)
+}
+
+#[test]
+fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let train = [
+        ("35_01", "35_17"),
+        ("35_02", "35_18"),
+        ("35_03", "35_20"),
+        ("35_04", "35_21"),
+        ("35_06", "35_23"),
+    ];
+    let mut seqs = Vec::new();
+    let mut label_files = Vec::new();
+    for (k, (w, r)) in train.iter().enumerate() {
+        let (y, l, _) = splice(d, &format!("train{k}"), &[(w, "walk"), (r, "run")]);
+        seqs.push(y);
+        label_files.push(l);
+    }
+    let out = d.join("walkrun.json");
+    let fit = |labels: &[PathBuf], out: &Path| {
+        let mut c = slds();
+        c.arg("fit").args(&seqs);
+        for l in labels {
+            c.arg("--labels").arg(l);
+        }
+        c.args([
+            "--regimes", "2", "--order", "2", "--iters", "8", "--restarts", "1", "--cov-floor",
+            "1e-4", "--reset", "--initial-state", "occupancy", "--quiet", "--out",
+        ])
+        .arg(out);
+        c
+    };
+    let o = fit(&label_files, &out).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("block run: 5 segment(s)"), "{err}");
+    assert!(err.contains("block walk: 5 segment(s)"), "{err}");
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let names: Vec<&str> = v["blocks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["run", "walk"]);
+    assert!(v["reset"].is_object(), "--reset gives a switch-reset composite");
+
+    // one labels file for all sequences concatenated gives the same model
+    let all = d.join("all_labels.csv");
+    let mut text = String::from("label\n");
+    for l in &label_files {
+        text.push_str(&std::fs::read_to_string(l).unwrap().replacen("label\n", "", 1));
+    }
+    std::fs::write(&all, text).unwrap();
+    let out2 = d.join("walkrun2.json");
+    ok(&mut fit(std::slice::from_ref(&all), &out2));
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out2).unwrap());
+
+    // --label-column: the labels as a column of the sequence CSVs, same model
+    let mut col_seqs = Vec::new();
+    for (k, (y, l)) in seqs.iter().zip(&label_files).enumerate() {
+        let ys = std::fs::read_to_string(y).unwrap();
+        let ls = std::fs::read_to_string(l).unwrap();
+        let rows: Vec<String> = ys
+            .lines()
+            .zip(ls.lines())
+            .map(|(a, b)| format!("{b},{a}"))
+            .collect();
+        let p = d.join(format!("col{k}.csv"));
+        std::fs::write(&p, rows.join("\n") + "\n").unwrap();
+        col_seqs.push(p);
+    }
+    let out3 = d.join("walkrun3.json");
+    ok(slds()
+        .arg("fit")
+        .args(&col_seqs)
+        .args([
+            "--label-column", "label", "--regimes", "2", "--order", "2", "--iters", "8",
+            "--restarts", "1", "--cov-floor", "1e-4", "--reset", "--initial-state", "occupancy",
+            "--quiet", "--out",
+        ])
+        .arg(&out3));
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out3).unwrap());
+
+    // held-out trials: segment with --truth
+    let mut total_acc = 0.0;
+    let held = [("35_05", "35_22"), ("35_07", "35_24"), ("35_08", "35_26")];
+    for (k, (w, r)) in held.iter().enumerate() {
+        let (y, l, n) = splice(d, &format!("test{k}"), &[(w, "walk"), (r, "run"), ("35_09", "walk")]);
+        let seg = d.join(format!("seg{k}.csv"));
+        let o = slds()
+            .args(["segment"])
+            .arg(&out)
+            .arg(&y)
+            .arg("--truth")
+            .arg(&l)
+            .arg("--out")
+            .arg(&seg)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(o.status.success(), "{err}");
+        // the printed accuracy equals the one recomputed from the written segmentation
+        let (_, rows) = read_csv(&seg);
+        assert_eq!(rows.len(), n);
+        let seg_text = std::fs::read_to_string(&seg).unwrap();
+        let lab_text = std::fs::read_to_string(&l).unwrap();
+        let pred: Vec<&str> = seg_text.lines().skip(1).map(|r| r.split(',').nth(1).unwrap()).collect();
+        let truth: Vec<&str> = lab_text.lines().skip(1).collect();
+        let correct = pred.iter().zip(&truth).filter(|(a, b)| a == b).count();
+        assert!(
+            err.contains(&format!("frame accuracy {:.4} ({correct} of {n} frames)", correct as f64 / n as f64)),
+            "{err}"
+        );
+        // the confusion matrix rows add up to the truth counts
+        let count = |lab: &str| truth.iter().filter(|t| **t == lab).count();
+        let cells = |row: &str| -> Vec<usize> {
+            err.lines()
+                .find(|l| l.starts_with(row) && !l.contains("frames"))
+                .unwrap()
+                .split_whitespace()
+                .skip(1)
+                .map(|v| v.parse().unwrap())
+                .collect()
+        };
+        assert_eq!(cells("run").iter().sum::<usize>(), count("run"));
+        assert_eq!(cells("walk").iter().sum::<usize>(), count("walk"));
+        assert_eq!(cells("run")[0] + cells("walk")[1], correct);
+        eprintln!("held-out splice {k}: {err}");
+        total_acc += correct as f64 / n as f64 / held.len() as f64;
+    }
+    assert!(total_acc > 0.85, "held-out walk/run frame accuracy {total_acc}");
+
+    // errors: label count, unknown truth label, composition flags without labels
+    let (y, l, _) = splice(d, "bad", &[("35_05", "walk")]);
+    fails(
+        slds()
+            .arg("fit")
+            .arg(&y)
+            .arg(&y)
+            .arg("--labels")
+            .arg(&l)
+            .arg("--out")
+            .arg(d.join("bad.json")),
+        &["bad_labels.csv", "labels, but the training sequences have"],
+        Some(&d.join("bad.json")),
+    );
+    std::fs::write(&l, "label\n".to_string() + &"jog\n".repeat(107)).unwrap();
+    fails(
+        slds().arg("segment").arg(&out).arg(&y).arg("--truth").arg(&l),
+        &["bad_labels.csv", "\"jog\"", "not a block of the model (blocks: run, walk)"],
+        None,
+    );
+    fails(
+        slds().arg("fit").arg(&y).args(["--reset", "--out"]).arg(d.join("bad.json")),
+        &["need --labels or --label-column"],
+        Some(&d.join("bad.json")),
+    );
+    fails(
+        slds()
+            .arg("fit")
+            .arg(&y)
+            .args(["--label-column", "class", "--out"])
+            .arg(d.join("bad.json")),
+        &["bad.csv", "no column named \"class\""],
+        Some(&d.join("bad.json")),
+    );
+
+    // a finished labelled checkpoint resumes to the same model
+    let ck = d.join("lab.ckpt");
+    let out4 = d.join("walkrun4.json");
+    ok(fit(&label_files, &out4).arg("--checkpoint").arg(&ck));
+    let s = slds::learn::checkpoint::summary(&ck).unwrap();
+    assert_eq!((s.kind.as_str(), s.finished.len()), ("labelled", 2));
+    let out5 = d.join("walkrun5.json");
+    ok(fit(&label_files, &out5).arg("--checkpoint").arg(&ck).arg("--resume"));
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out4).unwrap());
+    assert_eq!(std::fs::read(&out4).unwrap(), std::fs::read(&out5).unwrap());
+}
+
+/// The training data of the kill tests: ten shipped CMU walks.
+fn kill_test_data() -> Vec<PathBuf> {
+    [
+        "35_01", "35_02", "35_03", "35_04", "35_05", "35_06", "35_07", "35_08", "35_09", "35_10",
+    ]
+    .iter()
+    .map(|t| {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("fixtures/cmu-sagittal")
+            .join(format!("{t}.csv"))
+    })
+    .collect()
+}
+
+/// Starts `slds fit` with a checkpoint, SIGKILLs it once some run has done
+/// at least `min_iter` iterations (and not every run has finished), resumes,
+/// and checks the result is byte-identical to an uninterrupted run.
+fn kill_and_resume(dir: &Path, extra: &[&str], min_iter: usize) {
+    let seqs = kill_test_data();
+    let base = |out: &Path| {
+        let mut c = std::process::Command::new(assert_cmd::cargo::cargo_bin("slds"));
+        c.arg("fit").args(&seqs).args([
+            "--regimes", "3", "--order", "2", "--iters", "25", "--tol", "0", "--cov-floor", "1e-4",
+            "--quiet", "--out",
+        ]);
+        c.arg(out).args(extra);
+        c
+    };
+    let plain = dir.join("plain.bin");
+    let st = base(&plain).status().unwrap();
+    assert!(st.success());
+    let ck = dir.join("fit.ckpt");
+    let killed = dir.join("killed.bin");
+    let mut child = base(&killed)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Ok(s) = slds::learn::checkpoint::summary(&ck) {
+            let most = s.iterations.iter().flatten().copied().max().unwrap_or(0);
+            if most >= min_iter {
+                assert!(
+                    s.finished.iter().any(|f| !f),
+                    "the run finished before it could be killed; make the test workload longer"
+                );
+                break;
+            }
+        }
+        assert!(child.try_wait().unwrap().is_none(), "slds fit ended before a checkpoint of {min_iter} iterations");
+        assert!(t0.elapsed().as_secs() < 300, "no checkpoint after 300 s");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    let status = child.wait().unwrap();
+    use std::os::unix::process::ExitStatusExt;
+    assert_eq!(status.signal(), Some(9), "killed by SIGKILL");
+    assert!(!killed.exists(), "no output from the killed run");
+    let s = slds::learn::checkpoint::summary(&ck).unwrap();
+    assert!(s.finished.iter().any(|f| !f), "{s:?}");
+    eprintln!("killed at {s:?}");
+    // resuming with other options or data is refused, and leaves the checkpoint alone
+    let before = std::fs::read(&ck).unwrap();
+    let mut other = base(&killed);
+    other.args(["--seed", "5", "--checkpoint"]).arg(&ck).arg("--resume");
+    fails(
+        &mut Command::from_std(other),
+        &["fit.ckpt", "does not belong to this fit", "seed"],
+        Some(&killed),
+    );
+    let mut other = std::process::Command::new(assert_cmd::cargo::cargo_bin("slds"));
+    other
+        .arg("fit")
+        .args(&seqs[1..])
+        .args([
+            "--regimes", "3", "--order", "2", "--iters", "25", "--tol", "0", "--cov-floor", "1e-4",
+            "--quiet", "--out",
+        ])
+        .arg(&killed)
+        .args(extra)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .arg("--resume");
+    fails(
+        &mut Command::from_std(other),
+        &["does not belong to this fit", "training sequences"],
+        Some(&killed),
+    );
+    assert_eq!(std::fs::read(&ck).unwrap(), before);
+    // resume
+    let st = base(&killed)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .arg("--resume")
+        .arg("--checkpoint-every")
+        .arg("3")
+        .status()
+        .unwrap();
+    assert!(st.success());
+    assert_eq!(
+        std::fs::read(&plain).unwrap(),
+        std::fs::read(&killed).unwrap(),
+        "the resumed fit must end with the uninterrupted run's model, bit for bit"
+    );
+    let s = slds::learn::checkpoint::summary(&ck).unwrap();
+    assert!(s.finished.iter().all(|f| *f), "{s:?}");
+}
+
+#[test]
+fn fit_killed_with_sigkill_and_resumed_is_bit_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    kill_and_resume(dir.path(), &["--restarts", "1", "--init", "kmeans-dyn"], 4);
+}
+
+#[test]
+fn fit_with_restarts_killed_with_sigkill_and_resumed_is_bit_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    kill_and_resume(
+        dir.path(),
+        &["--restarts", "3", "--init", "kmeans-dyn", "--restart-mode", "reseed"],
+        4,
+    );
+}
+
+#[test]
+fn checkpoint_flags_are_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let y = fixture("two_regime.csv");
+    let out = dir.path().join("m.json");
+    fails(
+        slds().arg("fit").arg(&y).arg("--resume").arg("--out").arg(&out),
+        &["--checkpoint"],
+        Some(&out),
+    );
+    fails(
+        slds()
+            .arg("fit")
+            .arg(&y)
+            .arg("--checkpoint")
+            .arg(dir.path().join("none.ckpt"))
+            .arg("--resume")
+            .arg("--out")
+            .arg(&out),
+        &["--resume: no checkpoint at", "none.ckpt"],
+        Some(&out),
+    );
+    fails(
+        slds()
+            .arg("fit")
+            .arg(&y)
+            .arg("--checkpoint")
+            .arg(dir.path().join("a.ckpt"))
+            .args(["--checkpoint-every", "0", "--out"])
+            .arg(&out),
+        &["--checkpoint-every must be at least 1"],
+        Some(&out),
     );
 }

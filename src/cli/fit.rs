@@ -6,8 +6,8 @@ use anyhow::{anyhow, bail, Result};
 use ndarray::{Array2, ArrayView2};
 use slds::learn::persist::ModelFile;
 use slds::learn::{
-    fit, fit_with_restarts, initialise, EmConfig, FixedParams, InitConfig, InitMethod, Progress,
-    RestartMode,
+    fit_initialised, fit_labelled, fit_with_restarts, CheckpointConfig, EmConfig,
+    EmConfigChecked, FixedParams, InitConfig, InitMethod, LabelledConfig, Progress, RestartMode,
 };
 
 use super::common::{self, EngineArg};
@@ -25,7 +25,7 @@ regressions and chain; it finds regimes that differ by their dynamics. `hmm` is 
 Gaussian-output HMM (it sees levels, not dynamics); `kmeans-dyn` is k-means++ on local mean and \
 local AR(1) fits over windows of 2*10+1 frames; `segments` is a random contiguous \
 segmentation; `arhmm-segments` is the AR-HMM started from one; `labels` reads the labels of \
---labels FILE: one integer label in 0..S-1 per frame, one per line (CSV; an optional header \
+--init-labels FILE: one integer label in 0..S-1 per frame, one per line (CSV; an optional header \
 naming a column `s`, `label` or `state` selects that column, otherwise the first column is \
 used), all training sequences concatenated in the order given. With --restarts R > 1, restart \
 0 uses --init and, under --restart-mode explore (default), restarts 1, 2, … cycle through \
@@ -39,7 +39,26 @@ regime's spectral radius (a generalised M-step, EM stays monotone); --prior-stre
 --q-prior-strength, --r-prior-strength and --sticky turn EM into MAP-EM with conjugate priors \
 (matrix-normal inverse-Wishart on A_i, b_i, Q_i; inverse-Wishart on R; sticky Dirichlet on Z), \
 whose data-dependent parts are fixed from the first E-step. Example: --max-spectral-radius \
-0.999 --prior-strength 10 --prior-mean pooled --sticky 5."
+0.999 --prior-strength 10 --prior-mean pooled --sticky 5.\n\n\
+Labelled fitting (--labels FILE or --label-column NAME): one block per class label, each \
+fitted (--regimes regimes, --init, --restarts) on that label's segments (maximal runs of \
+frames with one label), then composed as by `slds compose` (--eps, --reset, --tie-emission; \
+block names = the labels, sorted; numerically if all are integers) into a model for \
+`slds segment`. --labels gives one label per frame (one per line, any text without commas or \
+spaces; an optional header naming a column `label` selects it), once for all sequences \
+concatenated in order or once per sequence; --label-column NAME takes the labels from that \
+column of each sequence CSV instead. Segments shorter than --order + 1 frames are skipped with \
+a warning; a label without a longer segment is an error. Example:\n  \
+slds fit walk_jog1.csv walk_jog2.csv --labels labels.csv --regimes 2 --order 2 --reset \
+--initial-state occupancy --out walkjog.json\n  \
+slds segment walkjog.json clip.csv --truth clip_labels.csv --out seg.csv\n\n\
+Checkpoints (--checkpoint FILE): the EM state of every run (each restart, each block) is \
+written atomically after initialisation and every --checkpoint-every K iterations; \
+--resume continues from it, skipping finished runs, and ends with exactly the model of an \
+uninterrupted run. The checkpoint must have been written with the same data and options \
+(except --quiet, --out, --checkpoint-every), else an error names what differs. Example:\n  \
+slds fit y.csv --regimes 4 --checkpoint fit.ckpt --out m.json   (killed)\n  \
+slds fit y.csv --regimes 4 --checkpoint fit.ckpt --resume --out m.json"
 )]
 pub struct FitArgs {
     /// Training sequences (CSV or NPY, T × M each; same M).
@@ -76,9 +95,34 @@ pub struct FitArgs {
     #[arg(long, default_value = "arhmm", value_parser = clap::builder::PossibleValuesParser::new(
         ["hmm", "arhmm", "arhmm-segments", "kmeans-dyn", "segments", "labels"]))]
     pub init: String,
-    /// Per-frame labels for --init labels (all sequences concatenated; see below).
+    /// Per-frame regime labels for --init labels (integers, all sequences concatenated; see below).
+    #[arg(long, value_name = "FILE")]
+    pub init_labels: Option<PathBuf>,
+    /// Labelled fitting: per-frame class labels, once for all sequences or once per
+    /// sequence (repeat the flag); one block per label (see below).
+    #[arg(long, value_name = "FILE", conflicts_with = "label_column")]
+    pub labels: Vec<PathBuf>,
+    /// Labelled fitting with the labels in this column of every sequence CSV.
+    #[arg(long, value_name = "NAME")]
+    pub label_column: Option<String>,
+    /// Labelled fitting: probability of switching block at each step.
+    #[arg(long, default_value_t = 0.01)]
+    pub eps: f64,
+    /// Labelled fitting: switch-reset composite (as `slds compose --reset`).
     #[arg(long)]
-    pub labels: Option<PathBuf>,
+    pub reset: bool,
+    /// Labelled fitting: one shared emission (as `slds compose --tie-emission`).
+    #[arg(long)]
+    pub tie_emission: bool,
+    /// Write the EM state to this checkpoint file (atomically).
+    #[arg(long, value_name = "FILE")]
+    pub checkpoint: Option<PathBuf>,
+    /// Write the checkpoint every K EM iterations.
+    #[arg(long, value_name = "K", default_value_t = 1, requires = "checkpoint")]
+    pub checkpoint_every: usize,
+    /// Continue from --checkpoint FILE (which must exist and match the data and options).
+    #[arg(long, requires = "checkpoint")]
+    pub resume: bool,
     /// Sticky self-transition pseudo-count added to the diagonal of the initial Z's counts
     /// (and of the AR-HMM's transition counts).
     #[arg(long, default_value_t = 10.0)]
@@ -240,7 +284,7 @@ fn parse_fixed(names: &[String]) -> Result<FixedParams> {
     Ok(f)
 }
 
-/// Reads `--labels`: one label per frame, sequences concatenated; splits it
+/// Reads `--init-labels`: one label per frame, sequences concatenated; splits it
 /// over the sequences (`lens`), naming the file and line of any bad entry.
 fn read_labels(path: &std::path::Path, lens: &[usize], regimes: usize) -> Result<Vec<Vec<usize>>> {
     let text = std::fs::read_to_string(path)
@@ -314,15 +358,25 @@ pub fn run(a: FitArgs) -> Result<()> {
         );
     }
     let method = InitMethod::from_name(&a.init).expect("restricted by clap");
-    match (method, &a.labels) {
-        (InitMethod::Labels, None) => bail!("--init labels needs --labels FILE"),
+    match (method, &a.init_labels) {
+        (InitMethod::Labels, None) => bail!("--init labels needs --init-labels FILE"),
         (m, Some(_)) if m != InitMethod::Labels => {
             bail!(
-                "--labels is only used with --init labels (got --init {})",
+                "--init-labels is only used with --init labels (got --init {})",
                 a.init
             )
         }
         _ => {}
+    }
+    let labelled = !a.labels.is_empty() || a.label_column.is_some();
+    if labelled && method == InitMethod::Labels {
+        bail!("--init labels cannot initialise a labelled fit (--labels / --label-column choose the block, not the regime)");
+    }
+    if !labelled && (a.reset || a.tie_emission || a.eps != 0.01) {
+        bail!("--eps, --reset and --tie-emission compose a labelled fit; they need --labels or --label-column");
+    }
+    if a.checkpoint_every == 0 {
+        bail!("--checkpoint-every must be at least 1");
     }
     let fixed = parse_fixed(&a.fix)?;
     let engine = match a.engine {
@@ -346,11 +400,26 @@ pub fn run(a: FitArgs) -> Result<()> {
         },
         other => slds::infer::AnyEngine::from_name(other.name())?,
     };
-    let data: Vec<Array2<f64>> = a
-        .sequences
-        .iter()
-        .map(|p| slds::io::read_sequence(p))
-        .collect::<Result<_, _>>()?;
+    let (data, class_labels): (Vec<Array2<f64>>, Option<Vec<Vec<String>>>) =
+        match &a.label_column {
+            Some(col) => {
+                let (d, l) = a
+                    .sequences
+                    .iter()
+                    .map(|p| slds::io::read_sequence_with_labels(p, col))
+                    .collect::<Result<Vec<_>, _>>()?
+                    .into_iter()
+                    .unzip();
+                (d, Some(l))
+            }
+            None => (
+                a.sequences
+                    .iter()
+                    .map(|p| slds::io::read_sequence(p))
+                    .collect::<Result<_, _>>()?,
+                None,
+            ),
+        };
     let m = data[0].ncols();
     for (p, y) in a.sequences.iter().zip(&data).skip(1) {
         if y.ncols() != m {
@@ -371,16 +440,28 @@ pub fn run(a: FitArgs) -> Result<()> {
     } else {
         RestartMode::Explore
     };
-    if let Some(p) = &a.labels {
+    if let Some(p) = &a.init_labels {
         let lens: Vec<usize> = data.iter().map(|y| y.nrows()).collect();
         init.labels = Some(read_labels(p, &lens, a.regimes)?);
     }
     init.seed = a.seed;
     init.ridge = a.ridge;
     init.cov_floor = a.cov_floor;
-    let em = a
-        .stable_prior
-        .apply(EmConfig::new(engine))?
+    let mut em = a.stable_prior.apply(EmConfig::new(engine))?;
+    if let Some(path) = &a.checkpoint {
+        em = em.checkpoint_config(CheckpointConfig {
+            path: path.clone(),
+            every: a.checkpoint_every,
+            resume: a.resume,
+        });
+        if a.resume && !path.exists() {
+            bail!(
+                "--resume: no checkpoint at {} (run once without --resume to start one)",
+                path.display()
+            );
+        }
+    }
+    let em = em
         .max_iter(a.iters)
         .tol(a.tol)
         .fixed(fixed)
@@ -400,10 +481,23 @@ pub fn run(a: FitArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     };
+    if labelled {
+        let lens: Vec<usize> = data.iter().map(|y| y.nrows()).collect();
+        let per_seq = match class_labels {
+            Some(l) => l,
+            None => split_class_labels(&a.labels, &a.sequences, &lens)?,
+        };
+        return run_labelled(&a, &views, per_seq, init, &em);
+    }
     let result = if a.restarts == 1 {
-        let (model, _report) = initialise(&views, &init)
-            .map_err(|e| anyhow!("initialisation ({}) on {}: {e}", a.init, training()))?;
-        fit(model, &views, &em).map_err(|e| anyhow!("EM on {}: {e}", training()))?
+        let (result, _report) = fit_initialised(&views, &init, &em).map_err(|e| {
+            anyhow!(
+                "initialisation ({}) and EM on {}: {e}",
+                a.init,
+                training()
+            )
+        })?;
+        result
     } else {
         let r = fit_with_restarts(&views, &init, &em, a.restarts, a.seed)
             .map_err(|e| anyhow!("EM on {}: {e}", training()))?;
@@ -457,6 +551,156 @@ pub fn run(a: FitArgs) -> Result<()> {
             r.objective_kind
         )),
         result.final_objective(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Reads `--labels` (once for all sequences, or once per sequence) and splits
+/// it over the sequences, naming the files on a count mismatch.
+fn split_class_labels(
+    files: &[PathBuf],
+    sequences: &[PathBuf],
+    lens: &[usize],
+) -> Result<Vec<Vec<String>>> {
+    let total: usize = lens.iter().sum();
+    if files.len() == 1 {
+        let l = slds::io::read_labels(&files[0])?;
+        if l.len() != total {
+            bail!(
+                "{}: {} labels, but the training sequences have {total} frames ({}); give one label per frame, sequences concatenated in order, or one --labels file per sequence",
+                files[0].display(),
+                l.len(),
+                lens.iter().map(|l| l.to_string()).collect::<Vec<_>>().join(" + ")
+            );
+        }
+        let mut out = Vec::with_capacity(lens.len());
+        let mut at = 0;
+        for &n in lens {
+            out.push(l[at..at + n].to_vec());
+            at += n;
+        }
+        return Ok(out);
+    }
+    if files.len() != sequences.len() {
+        bail!(
+            "--labels given {} times for {} sequences (give it once for all sequences, or once per sequence)",
+            files.len(),
+            sequences.len()
+        );
+    }
+    files
+        .iter()
+        .zip(sequences)
+        .zip(lens)
+        .map(|((f, s), &n)| {
+            let l = slds::io::read_labels(f)?;
+            if l.len() != n {
+                bail!(
+                    "{}: {} labels, but {} has {n} frames",
+                    f.display(),
+                    l.len(),
+                    s.display()
+                );
+            }
+            Ok(l)
+        })
+        .collect()
+}
+
+/// The block names of class labels: sorted, numerically if all are integers.
+pub fn label_names(labels: &[Vec<String>]) -> Vec<String> {
+    let mut names: Vec<String> = labels.iter().flatten().cloned().collect();
+    names.sort();
+    names.dedup();
+    if names.iter().all(|n| n.parse::<i64>().is_ok()) {
+        names.sort_by_key(|n| n.parse::<i64>().unwrap_or(0));
+    }
+    names
+}
+
+/// `slds fit --labels` / `--label-column`.
+fn run_labelled(
+    a: &FitArgs,
+    views: &[ArrayView2<f64>],
+    labels: Vec<Vec<String>>,
+    init: InitConfig,
+    em: &EmConfigChecked,
+) -> Result<()> {
+    if !(a.eps.is_finite() && (0.0..=1.0).contains(&a.eps)) {
+        bail!("--eps must be in [0, 1], got {}", a.eps);
+    }
+    let names = label_names(&labels);
+    for n in &names {
+        if n.contains(char::is_whitespace) {
+            bail!("label {n:?} contains white space (labels become block names; use e.g. `_`)");
+        }
+    }
+    let index: std::collections::HashMap<&str, usize> =
+        names.iter().enumerate().map(|(k, n)| (n.as_str(), k)).collect();
+    let idx: Vec<Vec<usize>> = labels
+        .iter()
+        .map(|l| l.iter().map(|v| index[v.as_str()]).collect())
+        .collect();
+    let cfg = LabelledConfig {
+        init,
+        restarts: a.restarts,
+        compose: slds::infer::ComposeOptions {
+            eps: a.eps,
+            reset: a.reset,
+            tie_emission: a.tie_emission,
+        },
+        occupancy_entry: a.initial_state == "occupancy",
+    };
+    let training = a
+        .sequences
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    let r = fit_labelled(views, &idx, &names, &cfg, em)
+        .map_err(|e| anyhow!("labelled fit on {training}: {e}"))?;
+    if !r.skipped.is_empty() {
+        let list: Vec<String> = r
+            .skipped
+            .iter()
+            .take(5)
+            .map(|s| {
+                format!(
+                    "{} frames {}..{} ({})",
+                    a.sequences[s.sequence].display(),
+                    s.start,
+                    s.start + s.len,
+                    names[s.label]
+                )
+            })
+            .collect();
+        eprintln!(
+            "slds: warning: skipped {} segment(s) shorter than order + 1 = {} frames: {}{}",
+            r.skipped.len(),
+            a.order + 1,
+            list.join(", "),
+            if r.skipped.len() > 5 { ", …" } else { "" }
+        );
+    }
+    for (b, f) in r.fits.iter().enumerate() {
+        let frames: usize = r.segments[b].iter().map(|s| s.len).sum();
+        eprintln!(
+            "slds: block {}: {} segment(s), {frames} frames, best restart {} ({}), {} EM iterations ({}), final {:.6}",
+            names[b],
+            r.segments[b].len(),
+            f.best_restart,
+            f.inits[f.best_restart].name(),
+            f.best.iterations,
+            if f.best.converged { "converged" } else { "iteration cap" },
+            f.best.final_objective()
+        );
+    }
+    common::save_model_file(&a.out, &r.file)?;
+    eprintln!(
+        "slds: composite of {} block(s) ({}) -> {}",
+        names.len(),
+        names.join(", "),
         a.out.display()
     );
     Ok(())

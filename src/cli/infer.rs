@@ -107,7 +107,11 @@ pub fn run(a: InferArgs) -> Result<()> {
 slds segment both.json clip.csv --engine viterbi --out labels.csv\n\n\
 Writes CSV `frame,label,p_<block>…`: the label is the block of the MAP path for exact and \
 viterbi, else the block of largest posterior mass; p_<block> = Σ_{i in block} P(s_t = i | Y). \
-A model without blocks is segmented by regime (blocks regime0, regime1, …)."
+A model without blocks is segmented by regime (blocks regime0, regime1, …).\n\n\
+With --truth FILE (one label per frame, the format of `slds fit --labels`; every label must be \
+a block name), the frame accuracy and the confusion matrix (rows = truth, columns = \
+segmentation, frame counts) are printed on stderr:\n  \
+slds segment walkjog.json clip.csv --truth clip_labels.csv --out seg.csv"
 )]
 pub struct SegmentArgs {
     /// Composite model file (from `slds compose`).
@@ -120,6 +124,9 @@ pub struct SegmentArgs {
     /// Maximum sweeps of the variational engine.
     #[arg(long)]
     pub max_sweeps: Option<usize>,
+    /// True labels (one per frame): print the frame accuracy and confusion matrix.
+    #[arg(long, value_name = "FILE")]
+    pub truth: Option<PathBuf>,
     /// Output CSV file (default: stdout).
     #[arg(long, short)]
     pub out: Option<PathBuf>,
@@ -129,6 +136,11 @@ pub struct SegmentArgs {
 pub fn run_segment(a: SegmentArgs) -> Result<()> {
     let (file, post, _) = run_engine(&a.model, &a.sequence, a.engine, a.max_sweeps)?;
     let s = file.model.num_regimes();
+    let truth = a
+        .truth
+        .as_ref()
+        .map(|p| slds::io::read_labels(p).map(|l| (p, l)))
+        .transpose()?;
     let blocks: Vec<Block> = file.blocks.clone().unwrap_or_else(|| {
         (0..s)
             .map(|i| Block {
@@ -158,9 +170,69 @@ pub fn run_segment(a: SegmentArgs) -> Result<()> {
         }
         csv.push('\n');
     }
+    let report = match truth {
+        Some((path, t)) => {
+            let names: Vec<&str> = blocks.iter().map(|b| b.name.as_str()).collect();
+            Some(truth_report(path, &t, &labels, &names)?)
+        }
+        None => None,
+    };
     match &a.out {
         Some(p) => common::write_output(p, csv.as_bytes())?,
         None => print!("{csv}"),
     }
+    if let Some(r) = report {
+        eprint!("{r}");
+    }
     Ok(())
+}
+
+/// Frame accuracy and confusion matrix of `predicted` (block indices) against
+/// the truth labels (block names), as text.
+fn truth_report(
+    path: &std::path::Path,
+    truth: &[String],
+    predicted: &[usize],
+    names: &[&str],
+) -> Result<String> {
+    if truth.len() != predicted.len() {
+        anyhow::bail!(
+            "{}: {} labels, but the sequence has {} frames",
+            path.display(),
+            truth.len(),
+            predicted.len()
+        );
+    }
+    let nb = names.len();
+    let mut confusion = vec![vec![0usize; nb]; nb];
+    for (t, (l, &p)) in truth.iter().zip(predicted).enumerate() {
+        let Some(k) = names.iter().position(|n| n == l) else {
+            anyhow::bail!(
+                "{}: label {l:?} of frame {t} is not a block of the model (blocks: {})",
+                path.display(),
+                names.join(", ")
+            );
+        };
+        confusion[k][p] += 1;
+    }
+    let correct: usize = (0..nb).map(|k| confusion[k][k]).sum();
+    let n = truth.len();
+    let mut out = format!(
+        "slds: frame accuracy {:.4} ({correct} of {n} frames)\nslds: confusion (rows = truth, columns = segmentation):\n",
+        correct as f64 / n as f64
+    );
+    let w = names.iter().map(|n| n.len()).max().unwrap_or(0).max(n.to_string().len()).max(5);
+    out.push_str(&format!("{:<w$}", "truth"));
+    for nm in names {
+        out.push_str(&format!(" {nm:>w$}"));
+    }
+    out.push('\n');
+    for (k, row) in confusion.iter().enumerate() {
+        out.push_str(&format!("{:<w$}", names[k]));
+        for c in row {
+            out.push_str(&format!(" {c:>w$}"));
+        }
+        out.push('\n');
+    }
+    Ok(out)
 }

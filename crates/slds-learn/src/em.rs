@@ -1,5 +1,5 @@
 //! EM learning of an SLDS (docs/math.md §7): validated configuration, the driver
-//! [`fit`], checkpoints and [`resume`].
+//! [`fit`] and its checkpoints ([`crate::checkpoint`]).
 //!
 //! Each iteration runs the configured engine on every sequence in parallel
 //! (rayon), adds the statistics sequentially in sequence order (so the result
@@ -43,7 +43,7 @@
 //! nothing adds jitter silently.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use ndarray::ArrayView2;
@@ -53,8 +53,9 @@ use slds_infer::{
     AnyEngine, Engine, EngineKind, InferError, ObjectiveKind, SldsModel, SldsPosterior,
 };
 
+use crate::checkpoint::{CheckpointConfig, EmState, Fingerprint, PendingStep, Resumed, Store};
+use crate::init::InitReport;
 use crate::mstep::{accumulate, m_step, Kept};
-use crate::persist::{load_model, save_model};
 use crate::prior::{log_prior, resolve, DynamicsPrior, ResolvedPrior};
 use crate::stable::{StableOptions, StableReport};
 use crate::LearnError;
@@ -122,9 +123,10 @@ pub struct EmConfig {
     pub min_weight: f64,
     /// Progress bar policy.
     pub progress: Progress,
-    /// Save the model after every iteration (atomically) to this path, in the
-    /// format given by its extension (see [`crate::persist::save_model`]).
-    pub checkpoint: Option<PathBuf>,
+    /// Write the EM state to a checkpoint file and optionally resume from it
+    /// (see [`crate::checkpoint`]; default none).
+    #[serde(default)]
+    pub checkpoint: Option<CheckpointConfig>,
     // ---- issue 13: stable dynamics and priors (all off by default) ----
     /// Bound `ρ_max > 0` on the spectral radius of each regime's companion
     /// matrix (default `None` = unconstrained), with the options of
@@ -237,9 +239,14 @@ impl EmConfig {
         self.progress = p;
         self
     }
-    /// Save a checkpoint after every iteration.
+    /// Write a checkpoint to `path` after every iteration (not resuming).
     pub fn checkpoint(mut self, path: impl Into<PathBuf>) -> Self {
-        self.checkpoint = Some(path.into());
+        self.checkpoint = Some(CheckpointConfig::new(path));
+        self
+    }
+    /// Set the checkpoint options (interval, resume).
+    pub fn checkpoint_config(mut self, c: CheckpointConfig) -> Self {
+        self.checkpoint = Some(c);
         self
     }
     /// Set the engine.
@@ -294,6 +301,11 @@ impl EmConfig {
                     name,
                     format!("must be finite and >= 0, got {v}"),
                 ));
+            }
+        }
+        if let Some(c) = &self.checkpoint {
+            if c.every == 0 {
+                return Err(LearnError::config("checkpoint.every", "must be at least 1"));
             }
         }
         if let Some(r) = self.max_spectral_radius {
@@ -458,75 +470,171 @@ pub(crate) fn e_step(
 ///
 /// Stops when the relative change of the engine's summed objective is at most
 /// `tol`, or after `max_iter` M-steps; the returned model is always evaluated
-/// (its objective is the last trace entry).
+/// (its objective is the last trace entry). With [`EmConfig::checkpoint`] the
+/// EM state is written every `every` M-steps and, with `resume`, the run
+/// continues from it ([`crate::checkpoint`]; the checkpoint is tied to the
+/// options, the data and the start model).
 pub fn fit(
     model: SldsModel,
     sequences: &[ArrayView2<f64>],
     cfg: &EmConfigChecked,
 ) -> Result<FitResult, LearnError> {
     check_inputs(&model, sequences, cfg)?;
-    let c = cfg.inner();
-    let pb = progress_bar(c.progress, c.max_iter as u64);
-    let mut model = model;
-    let mut trace: Vec<IterRecord> = Vec::new();
-    let mut iterations = 0;
-    let mut converged = false;
-    let mut pending: Option<(crate::mstep::MStepInfo, Instant)> = None;
-    let mut prior: Option<ResolvedPrior> = None;
-    loop {
-        let started = pending.as_ref().map_or_else(Instant::now, |p| p.1);
-        let (posts, obj, kind) = e_step(&c.engine, &model, sequences, iterations)?;
-        let (param_change, kept, stable) =
-            pending.take().map_or((0.0, Vec::new(), Vec::new()), |p| {
-                (p.0.change, p.0.kept, p.0.stable)
-            });
-        if prior.is_none() {
-            prior = Some(resolve(c, &model, &accumulate(&model, &posts)?)?);
-        }
-        let Some(pr) = prior.as_ref() else {
-            unreachable!("resolved above")
-        };
-        let lp = log_prior(pr, &model);
-        let total = obj + lp;
-        if let Some(prev) = trace.last() {
-            if (total - prev.log_posterior).abs() <= c.tol * prev.log_posterior.abs().max(1.0) {
-                converged = true;
+    if cfg.inner().checkpoint.is_none() {
+        return em_loop(EmState::start(model), sequences, cfg, &mut |_| Ok(()))
+            .map(EmState::into_result);
+    }
+    let fp = Fingerprint::new(
+        "fit",
+        &serde_json::json!({
+            "em": crate::checkpoint::em_options(cfg),
+            "start_model": crate::checkpoint::hash_bytes(&crate::persist::to_bincode(&model)?),
+        }),
+        sequences,
+    );
+    let store = Store::open(cfg, fp, 1)?.expect("checkpoint set");
+    let (_, r) = run_slot(
+        Some((&store, 0)),
+        || Ok((model, None)),
+        sequences,
+        cfg,
+    )?;
+    r
+}
+
+/// Runs one EM run in slot `slot` of `store` (or without a checkpoint):
+/// skips it when the checkpoint says it is done (or failed), continues a
+/// running state, or starts it with `start` (initial model and its
+/// initialisation report). The outer error is a failure of the checkpoint
+/// itself (fatal for the whole fit); the inner result is the run's.
+#[allow(clippy::type_complexity)]
+pub(crate) fn run_slot(
+    store: Option<(&Store, usize)>,
+    start: impl FnOnce() -> Result<(SldsModel, Option<InitReport>), LearnError>,
+    sequences: &[ArrayView2<f64>],
+    cfg: &EmConfigChecked,
+) -> Result<(Option<InitReport>, Result<FitResult, LearnError>), LearnError> {
+    let Some((st, slot)) = store else {
+        return Ok(match start() {
+            Ok((model, init)) => {
+                let r = check_inputs(&model, sequences, cfg).and_then(|()| {
+                    em_loop(EmState::start(model), sequences, cfg, &mut |_| Ok(()))
+                        .map(EmState::into_result)
+                });
+                (init, r)
+            }
+            Err(e) => (None, Err(e)),
+        });
+    };
+    let (init, state) = match st.resumed(slot)? {
+        Resumed::Done(init, s) => return Ok((init, Ok(s.into_result()))),
+        Resumed::Failed(message) => return Ok((None, Err(LearnError::FailedBefore { message }))),
+        Resumed::Running(init, s) => (init, s),
+        Resumed::Fresh => match start().and_then(|(m, init)| {
+            check_inputs(&m, sequences, cfg)?;
+            Ok((m, init))
+        }) {
+            Ok((model, init)) => {
+                let s = EmState::start(model);
+                st.running(slot, &init, &s)?;
+                (init, s)
+            }
+            Err(e) => {
+                st.failed(slot, &e.to_string())?;
+                return Ok((None, Err(e)));
+            }
+        },
+    };
+    let every = st.every();
+    let mut store_err: Option<LearnError> = None;
+    let r = em_loop(state, sequences, cfg, &mut |s: &EmState| {
+        if s.iterations % every == 0 {
+            if let Err(e) = st.running(slot, &init, s) {
+                store_err = Some(e);
+                return Err(LearnError::data("checkpoint write failed"));
             }
         }
-        trace.push(IterRecord {
-            iteration: iterations,
+        Ok(())
+    });
+    if let Some(e) = store_err {
+        return Err(e);
+    }
+    match r {
+        Ok(s) => {
+            st.done(slot, &init, &s)?;
+            Ok((init, Ok(s.into_result())))
+        }
+        Err(e) => {
+            st.failed(slot, &e.to_string())?;
+            Ok((init, Err(e)))
+        }
+    }
+}
+
+/// The EM loop from `st` (a state right after an M-step, or a fresh start):
+/// `save` is called after every M-step.
+pub(crate) fn em_loop(
+    mut st: EmState,
+    sequences: &[ArrayView2<f64>],
+    cfg: &EmConfigChecked,
+    save: &mut dyn FnMut(&EmState) -> Result<(), LearnError>,
+) -> Result<EmState, LearnError> {
+    let c = cfg.inner();
+    let pb = progress_bar(c.progress, c.max_iter as u64);
+    pb.set_position(st.iterations as u64);
+    loop {
+        let started = Instant::now();
+        let (posts, obj, kind) = e_step(&c.engine, &st.model, sequences, st.iterations)?;
+        let (param_change, kept, stable, m_seconds) = st
+            .pending
+            .take()
+            .map_or((0.0, Vec::new(), Vec::new(), 0.0), |p| {
+                (p.change, p.kept, p.stable, p.seconds)
+            });
+        if st.prior.is_none() {
+            st.prior = Some(resolve(c, &st.model, &accumulate(&st.model, &posts)?)?);
+        }
+        let Some(pr) = st.prior.as_ref() else {
+            unreachable!("resolved above")
+        };
+        let lp = log_prior(pr, &st.model);
+        let total = obj + lp;
+        if let Some(prev) = st.trace.last() {
+            if (total - prev.log_posterior).abs() <= c.tol * prev.log_posterior.abs().max(1.0) {
+                st.converged = true;
+            }
+        }
+        st.trace.push(IterRecord {
+            iteration: st.iterations,
             objective: obj,
             objective_kind: kind,
             param_change,
-            seconds: started.elapsed().as_secs_f64(),
+            seconds: started.elapsed().as_secs_f64() + m_seconds,
             kept,
             log_prior: lp,
             log_posterior: total,
             stable,
         });
         pb.set_message(format!("{} {:.6e}", kind_name(kind), obj));
-        if converged || iterations >= c.max_iter {
+        if st.converged || st.iterations >= c.max_iter {
             break;
         }
         let t0 = Instant::now();
-        let (new, info) = m_step(&model, sequences, &posts, cfg, pr)?;
+        let (new, info) = m_step(&st.model, sequences, &posts, cfg, pr)?;
         drop(posts);
-        model = new;
-        iterations += 1;
-        if let Some(path) = &c.checkpoint {
-            save_model(path, &model)?;
-        }
+        st.model = new;
+        st.iterations += 1;
+        st.pending = Some(PendingStep {
+            change: info.change,
+            kept: info.kept,
+            stable: info.stable,
+            seconds: t0.elapsed().as_secs_f64(),
+        });
+        save(&st)?;
         pb.inc(1);
-        pending = Some((info, t0));
     }
     pb.finish_and_clear();
-    Ok(FitResult {
-        model,
-        trace,
-        converged,
-        iterations,
-        prior: prior.unwrap_or_default(),
-    })
+    Ok(st)
 }
 
 /// The result of one [`em_iteration`].
@@ -582,9 +690,4 @@ fn kind_name(k: ObjectiveKind) -> &'static str {
         ObjectiveKind::ViterbiLogScore => "viterbi",
         ObjectiveKind::Elbo => "elbo",
     }
-}
-
-/// Load a checkpoint written by [`fit`] (any model file), to continue with [`fit`].
-pub fn resume(path: impl AsRef<Path>) -> Result<SldsModel, LearnError> {
-    load_model(path)
 }

@@ -123,6 +123,28 @@ pub enum LearnError {
         /// What is wrong.
         reason: String,
     },
+    /// A checkpoint to resume from was written for another fit.
+    #[error("checkpoint `{path}` does not belong to this fit: {what}; start afresh without --resume (or with the original options and data)")]
+    CheckpointMismatch {
+        /// The checkpoint file.
+        path: String,
+        /// What differs (kind of fit, data, options, with both values).
+        what: String,
+    },
+    /// A checkpoint file is unreadable (wrong magic, version, truncated).
+    #[error("checkpoint `{path}`: {reason}")]
+    BadCheckpoint {
+        /// The checkpoint file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A run that the resumed checkpoint records as failed.
+    #[error("failed before the checkpoint was resumed: {message}")]
+    FailedBefore {
+        /// The run's error message.
+        message: String,
+    },
     /// A feature the learner does not support for this model.
     #[error("unsupported: {reason}")]
     Unsupported {

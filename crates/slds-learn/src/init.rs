@@ -76,8 +76,8 @@ use slds_infer::{Emission, EmissionSpec, InitialState, SldsModel};
 use slds_markov::HmmFitConfig;
 
 use crate::arhmm::{chain_from_counts, check_labels, fit_arhmm, ArHmm, ArHmmConfig};
-use crate::em::{fit, EmConfigChecked, Progress};
-use crate::persist::save_model;
+use crate::checkpoint::{Fingerprint, Store};
+use crate::em::{run_slot, EmConfigChecked, Progress};
 use crate::{FitResult, LearnError};
 
 /// How the starting segmentation is found (see the module docs). Serialised
@@ -840,9 +840,10 @@ pub fn restart_method(cfg: &InitConfig, r: usize) -> InitMethod {
 /// [`restart_method`]`(init_cfg, r)` and seed [`restart_seed`]`(seed, r)`, in
 /// parallel over restarts; keeps the best final objective and reports every
 /// restart's objective and method. Deterministic for any thread count. Inner
-/// fits draw no progress bar and write no checkpoints; with a checkpoint path,
-/// the best model is saved there at the end. Fails only if every restart fails
-/// (with the first restart's error).
+/// fits draw no progress bar. With a checkpoint ([`crate::checkpoint`]) every
+/// restart has its own slot: finished restarts are not re-run on resume, and
+/// running ones continue from their last state. Fails only if every restart
+/// fails (with the first restart's error), or if the checkpoint fails.
 pub fn fit_with_restarts(
     sequences: &[ArrayView2<f64>],
     init_cfg: &InitConfig,
@@ -853,7 +854,81 @@ pub fn fit_with_restarts(
     if restarts == 0 {
         return Err(LearnError::config("restarts", "must be at least 1"));
     }
-    let checkpoint = em_cfg.inner().checkpoint.clone();
+    let store = Store::open(
+        em_cfg,
+        Fingerprint::new(
+            "restarts",
+            &serde_json::json!({
+                "em": crate::checkpoint::em_options(em_cfg),
+                "init": crate::checkpoint::init_options(init_cfg),
+                "restarts": restarts,
+                "seed": seed,
+            }),
+            sequences,
+        ),
+        restarts,
+    )?;
+    run_restarts(
+        sequences,
+        init_cfg,
+        em_cfg,
+        restarts,
+        seed,
+        store.as_ref().map(|s| (s, 0)),
+    )
+}
+
+/// [`initialise`] with `init_cfg` as it is (its method and seed), then
+/// [`fit`]; with a checkpoint, resumable like [`fit_with_restarts`] (the
+/// initialisation is not redone on resume).
+pub fn fit_initialised(
+    sequences: &[ArrayView2<f64>],
+    init_cfg: &InitConfig,
+    em_cfg: &EmConfigChecked,
+) -> Result<(FitResult, InitReport), LearnError> {
+    let store = Store::open(
+        em_cfg,
+        Fingerprint::new(
+            "fit-initialised",
+            &serde_json::json!({
+                "em": crate::checkpoint::em_options(em_cfg),
+                "init": crate::checkpoint::init_options(init_cfg),
+            }),
+            sequences,
+        ),
+        1,
+    )?;
+    let (report, r) = run_slot(
+        store.as_ref().map(|s| (s, 0)),
+        || initialise(sequences, init_cfg).map(|(m, rep)| (m, Some(rep))),
+        sequences,
+        em_cfg,
+    )?;
+    let fit = r?;
+    let report = report.ok_or_else(|| LearnError::BadCheckpoint {
+        path: em_cfg
+            .inner()
+            .checkpoint
+            .as_ref()
+            .map_or_else(String::new, |c| c.path.display().to_string()),
+        reason: "a finished run without its initialisation report".into(),
+    })?;
+    Ok((fit, report))
+}
+
+/// The restarts of [`fit_with_restarts`], in slots `base..base + restarts`
+/// of `store` when given.
+pub(crate) fn run_restarts(
+    sequences: &[ArrayView2<f64>],
+    init_cfg: &InitConfig,
+    em_cfg: &EmConfigChecked,
+    restarts: usize,
+    seed: u64,
+    store: Option<(&Store, usize)>,
+) -> Result<RestartResult, LearnError> {
+    if restarts == 0 {
+        return Err(LearnError::config("restarts", "must be at least 1"));
+    }
     let mut inner = em_cfg.inner().clone();
     inner.checkpoint = None;
     inner.progress = Progress::Never;
@@ -863,16 +938,19 @@ pub fn fit_with_restarts(
     let runs: Vec<(Option<InitReport>, Result<FitResult, LearnError>)> = seeds
         .par_iter()
         .zip(&inits)
-        .map(|(&sd, &method)| {
+        .enumerate()
+        .map(|(r, (&sd, &method))| {
             let mut ic = init_cfg.clone();
             ic.seed = sd;
             ic.method = method;
-            match initialise(sequences, &ic) {
-                Ok((model, report)) => (Some(report), fit(model, sequences, &inner)),
-                Err(e) => (None, Err(e)),
-            }
+            run_slot(
+                store.map(|(s, base)| (s, base + r)),
+                || initialise(sequences, &ic).map(|(m, rep)| (m, Some(rep))),
+                sequences,
+                &inner,
+            )
         })
-        .collect();
+        .collect::<Result<_, _>>()?;
     let objectives: Vec<Result<f64, String>> = runs
         .iter()
         .map(|(_, r)| {
@@ -898,9 +976,6 @@ pub fn fit_with_restarts(
             .expect_err("all failed"));
     };
     let best_fit = runs.into_iter().nth(b).expect("index").expect("ok");
-    if let Some(path) = checkpoint {
-        save_model(path, &best_fit.model)?;
-    }
     Ok(RestartResult {
         best: best_fit,
         best_restart: b,

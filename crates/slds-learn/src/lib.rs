@@ -5,7 +5,11 @@
 //!
 //! * [`em`]: validated [`EmConfig`] (engine, iteration cap, tolerance, fixed
 //!   parameter groups, ridge, eigenvalue floor, Dirichlet prior, bias, progress,
-//!   checkpoints), the driver [`fit`] and [`resume`];
+//!   checkpoints), the driver [`fit`];
+//! * [`checkpoint`]: resumable fits (the EM state of every run written
+//!   atomically every `k` iterations, continued bit for bit);
+//! * [`labelled`]: [`fit_labelled`], one block per label fitted on that
+//!   label's segments, composed for segmentation;
 //! * [`init`]: [`initialise`] by the method of [`InitConfig::method`]
 //!   ([`InitMethod`]: the paper's Gaussian-output HMM ([`init_from_hmm`]), the
 //!   autoregressive HMM, k-means++ on local-dynamics features, random
@@ -53,10 +57,12 @@
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod arhmm;
+pub mod checkpoint;
 pub mod diagnostics;
 pub mod em;
 mod error;
 pub mod init;
+pub mod labelled;
 mod linalg;
 mod mstep;
 pub mod occupancy;
@@ -67,15 +73,17 @@ pub mod tied;
 
 pub use arhmm::{fit_arhmm, ArHmm, ArHmmConfig, ArHmmFit};
 pub use diagnostics::{ModelDiagnostics, RegimeDiagnostics};
+pub use checkpoint::CheckpointConfig;
 pub use em::{
-    em_iteration, fit, resume, EmConfig, EmConfigChecked, EmStep, FitResult, FixedParams,
+    em_iteration, fit, EmConfig, EmConfigChecked, EmStep, FitResult, FixedParams,
     IterRecord, Progress, DEFAULT_COV_FLOOR, DEFAULT_MAX_ITER, DEFAULT_TOL,
 };
 pub use error::LearnError;
 pub use init::{
-    fit_with_restarts, init_from_hmm, initialise, restart_method, InitConfig, InitMethod,
+    fit_initialised, fit_with_restarts, init_from_hmm, initialise, restart_method, InitConfig, InitMethod,
     InitReport, RestartMode, RestartResult,
 };
+pub use labelled::{fit_labelled, label_segments, LabelledConfig, LabelledFit, Segment};
 pub use mstep::{Kept, KeptParam};
 pub use occupancy::{occupancy_states, Occupancy};
 pub use persist::{load_model, save_model, Block, ModelFile};

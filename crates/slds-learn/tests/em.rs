@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use slds_infer::testing::random_model;
 use slds_infer::{AnyEngine, Dynamics, Emission, EmissionSpec, Engine, InitialState, SldsModel};
 use slds_learn::persist::ModelDto;
-use slds_learn::{fit, resume, EmConfig, FixedParams, LearnError, Progress};
+use slds_learn::{fit, CheckpointConfig, EmConfig, FixedParams, LearnError, Progress};
 use slds_markov::MarkovChain;
 
 fn engine(name: &str) -> AnyEngine {
@@ -320,38 +320,116 @@ fn same_model_with_one_and_two_threads() {
 }
 
 #[test]
-fn checkpoint_and_resume() {
+fn checkpoint_of_a_finished_fit_resumes_to_the_same_result() {
     let dir = tempfile::tempdir().unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(80);
     let truth = random_model(&mut rng, 2, 2, 2, 1, 2.0);
     let data = samples(&truth, 2, 30, 81);
     let start = perturbed(&truth, 82);
-    for name in ["ck.json", "ck.bin"] {
-        let path = dir.path().join(name);
-        let cfg = EmConfig::new(engine("gpb2"))
+    let path = dir.path().join("ck.bin");
+    let mk = |resume: bool, tol: f64| {
+        EmConfig::new(engine("gpb2"))
+            .max_iter(4)
+            .tol(tol)
+            .checkpoint_config(CheckpointConfig {
+                path: path.clone(),
+                every: 2,
+                resume,
+            })
+            .check()
+            .unwrap()
+    };
+    let plain = fit(
+        start.clone(),
+        &views(&data),
+        &EmConfig::new(engine("gpb2")).max_iter(4).tol(0.0).check().unwrap(),
+    )
+    .unwrap();
+    let a = fit(start.clone(), &views(&data), &mk(false, 0.0)).unwrap();
+    assert_eq!(dto(&a.model), dto(&plain.model));
+    let s = slds_learn::checkpoint::summary(&path).unwrap();
+    assert_eq!((s.kind.as_str(), s.iterations, s.finished), ("fit", vec![Some(4)], vec![true]));
+    let b = fit(start.clone(), &views(&data), &mk(true, 0.0)).unwrap();
+    assert_eq!(dto(&a.model), dto(&b.model));
+    // not recomputed: even the wall times of the trace are the stored ones
+    let secs = |f: &slds_learn::FitResult| f.trace.iter().map(|r| r.seconds.to_bits()).collect::<Vec<_>>();
+    assert_eq!(secs(&a), secs(&b));
+    assert_eq!(a.trace, b.trace);
+    // another option, another start model or other data: typed errors naming the difference
+    let e = fit(start.clone(), &views(&data), &mk(true, 1e-3)).unwrap_err();
+    assert!(
+        matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("em.tol")),
+        "{e}"
+    );
+    let e = fit(perturbed(&truth, 83), &views(&data), &mk(true, 0.0)).unwrap_err();
+    assert!(
+        matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("start_model")),
+        "{e}"
+    );
+    let mut other = data.clone();
+    other[1][[3, 0]] += 1e-12;
+    let e = fit(start.clone(), &views(&other), &mk(true, 0.0)).unwrap_err();
+    assert!(
+        matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("training sequence 1")),
+        "{e}"
+    );
+    // a truncated file and a model file are not checkpoints
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let e = fit(start.clone(), &views(&data), &mk(true, 0.0)).unwrap_err();
+    assert!(matches!(&e, LearnError::BadCheckpoint { reason, .. } if reason.contains("truncated")), "{e}");
+    slds_learn::save_model(&path, &start).unwrap();
+    let e = fit(start.clone(), &views(&data), &mk(true, 0.0)).unwrap_err();
+    assert!(matches!(&e, LearnError::BadCheckpoint { reason, .. } if reason.contains("SLDSCKP")), "{e}");
+    // every = 0 is refused
+    let bad = EmConfig::new(engine("gpb2"))
+        .checkpoint_config(CheckpointConfig {
+            path: path.clone(),
+            every: 0,
+            resume: false,
+        })
+        .check();
+    assert!(bad.is_err());
+}
+
+#[test]
+fn restarts_checkpoint_has_one_slot_per_restart_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(84);
+    let truth = random_model(&mut rng, 2, 2, 2, 1, 2.0);
+    let data = samples(&truth, 2, 40, 85);
+    let path = dir.path().join("r.ckpt");
+    let init = slds_learn::InitConfig::new(2, 1);
+    let mk = |resume: bool| {
+        EmConfig::new(engine("gpb2"))
             .max_iter(3)
             .tol(0.0)
-            .checkpoint(&path)
+            .fixed(FixedParams {
+                c: true,
+                d: true,
+                ..Default::default()
+            })
+            .checkpoint_config(CheckpointConfig {
+                path: path.clone(),
+                every: 1,
+                resume,
+            })
             .check()
-            .unwrap();
-        let res = fit(start.clone(), &views(&data), &cfg).unwrap();
-        let back = resume(&path).unwrap();
-        assert_eq!(dto(&back), dto(&res.model));
-        // continuing 3 + 2 iterations equals 5 iterations in one go
-        let cfg2 = EmConfig::new(engine("gpb2"))
-            .max_iter(2)
-            .tol(0.0)
-            .check()
-            .unwrap();
-        let cont = fit(back, &views(&data), &cfg2).unwrap();
-        let cfg5 = EmConfig::new(engine("gpb2"))
-            .max_iter(5)
-            .tol(0.0)
-            .check()
-            .unwrap();
-        let once = fit(start.clone(), &views(&data), &cfg5).unwrap();
-        assert_eq!(dto(&cont.model), dto(&once.model));
-    }
+            .unwrap()
+    };
+    let a = slds_learn::fit_with_restarts(&views(&data), &init, &mk(false), 3, 7).unwrap();
+    let s = slds_learn::checkpoint::summary(&path).unwrap();
+    assert_eq!(s.kind, "restarts");
+    assert_eq!(s.finished, vec![true; 3]);
+    let b = slds_learn::fit_with_restarts(&views(&data), &init, &mk(true), 3, 7).unwrap();
+    assert_eq!(dto(&a.best.model), dto(&b.best.model));
+    assert_eq!(a.objectives, b.objectives);
+    assert_eq!(format!("{:?}", a.reports), format!("{:?}", b.reports));
+    // another seed or restart count does not match
+    let e = slds_learn::fit_with_restarts(&views(&data), &init, &mk(true), 3, 8).unwrap_err();
+    assert!(matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("seed")), "{e}");
+    let e = fit(truth.clone(), &views(&data), &mk(true)).unwrap_err();
+    assert!(matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("kind of fit")), "{e}");
 }
 
 #[test]
