@@ -302,15 +302,18 @@ pub fn read_sequence_with_labels(
         }
         let Some(h) = &header else {
             let h: Vec<String> = rec.iter().map(str::to_string).collect();
-            col = h.iter().position(|f| f == column).ok_or_else(|| IoError::NoSuchColumn {
-                path: path.to_path_buf(),
-                column: column.to_string(),
-                found: if rec.iter().all(|f| parse_field(f).is_some()) {
-                    "no header".into()
-                } else {
-                    h.join(", ")
-                },
-            })?;
+            col = h
+                .iter()
+                .position(|f| f == column)
+                .ok_or_else(|| IoError::NoSuchColumn {
+                    path: path.to_path_buf(),
+                    column: column.to_string(),
+                    found: if rec.iter().all(|f| parse_field(f).is_some()) {
+                        "no header".into()
+                    } else {
+                        h.join(", ")
+                    },
+                })?;
             text.push_str(
                 &h.iter()
                     .enumerate()

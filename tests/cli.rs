@@ -1133,7 +1133,9 @@ fn bad_init_arguments_and_labels_files_exit_2_with_one_line() {
     );
     let labels = dir.path().join("l.csv");
     fails(
-        fit().args(["--init", "arhmm", "--init-labels"]).arg(&labels),
+        fit()
+            .args(["--init", "arhmm", "--init-labels"])
+            .arg(&labels),
         &["--init-labels is only used with --init labels"],
         Some(&out),
     );
@@ -1297,8 +1299,21 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
             c.arg("--labels").arg(l);
         }
         c.args([
-            "--regimes", "2", "--order", "2", "--iters", "8", "--restarts", "1", "--cov-floor",
-            "1e-4", "--reset", "--initial-state", "occupancy", "--quiet", "--out",
+            "--regimes",
+            "2",
+            "--order",
+            "2",
+            "--iters",
+            "8",
+            "--restarts",
+            "1",
+            "--cov-floor",
+            "1e-4",
+            "--reset",
+            "--initial-state",
+            "occupancy",
+            "--quiet",
+            "--out",
         ])
         .arg(out);
         c
@@ -1316,13 +1331,20 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
         .map(|b| b["name"].as_str().unwrap())
         .collect();
     assert_eq!(names, ["run", "walk"]);
-    assert!(v["reset"].is_object(), "--reset gives a switch-reset composite");
+    assert!(
+        v["reset"].is_object(),
+        "--reset gives a switch-reset composite"
+    );
 
     // one labels file for all sequences concatenated gives the same model
     let all = d.join("all_labels.csv");
     let mut text = String::from("label\n");
     for l in &label_files {
-        text.push_str(&std::fs::read_to_string(l).unwrap().replacen("label\n", "", 1));
+        text.push_str(
+            &std::fs::read_to_string(l)
+                .unwrap()
+                .replacen("label\n", "", 1),
+        );
     }
     std::fs::write(&all, text).unwrap();
     let out2 = d.join("walkrun2.json");
@@ -1348,9 +1370,23 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
         .arg("fit")
         .args(&col_seqs)
         .args([
-            "--label-column", "label", "--regimes", "2", "--order", "2", "--iters", "8",
-            "--restarts", "1", "--cov-floor", "1e-4", "--reset", "--initial-state", "occupancy",
-            "--quiet", "--out",
+            "--label-column",
+            "label",
+            "--regimes",
+            "2",
+            "--order",
+            "2",
+            "--iters",
+            "8",
+            "--restarts",
+            "1",
+            "--cov-floor",
+            "1e-4",
+            "--reset",
+            "--initial-state",
+            "occupancy",
+            "--quiet",
+            "--out",
         ])
         .arg(&out3));
     assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out3).unwrap());
@@ -1359,7 +1395,11 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
     let mut total_acc = 0.0;
     let held = [("35_05", "35_22"), ("35_07", "35_24"), ("35_08", "35_26")];
     for (k, (w, r)) in held.iter().enumerate() {
-        let (y, l, n) = splice(d, &format!("test{k}"), &[(w, "walk"), (r, "run"), ("35_09", "walk")]);
+        let (y, l, n) = splice(
+            d,
+            &format!("test{k}"),
+            &[(w, "walk"), (r, "run"), ("35_09", "walk")],
+        );
         let seg = d.join(format!("seg{k}.csv"));
         let o = slds()
             .args(["segment"])
@@ -1374,15 +1414,21 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
         let err = String::from_utf8_lossy(&o.stderr).into_owned();
         assert!(o.status.success(), "{err}");
         // the printed accuracy equals the one recomputed from the written segmentation
-        let (_, rows) = read_csv(&seg);
-        assert_eq!(rows.len(), n);
         let seg_text = std::fs::read_to_string(&seg).unwrap();
+        assert_eq!(seg_text.lines().count(), n + 1);
         let lab_text = std::fs::read_to_string(&l).unwrap();
-        let pred: Vec<&str> = seg_text.lines().skip(1).map(|r| r.split(',').nth(1).unwrap()).collect();
+        let pred: Vec<&str> = seg_text
+            .lines()
+            .skip(1)
+            .map(|r| r.split(',').nth(1).unwrap())
+            .collect();
         let truth: Vec<&str> = lab_text.lines().skip(1).collect();
         let correct = pred.iter().zip(&truth).filter(|(a, b)| a == b).count();
         assert!(
-            err.contains(&format!("frame accuracy {:.4} ({correct} of {n} frames)", correct as f64 / n as f64)),
+            err.contains(&format!(
+                "frame accuracy {:.4} ({correct} of {n} frames)",
+                correct as f64 / n as f64
+            )),
             "{err}"
         );
         // the confusion matrix rows add up to the truth counts
@@ -1402,7 +1448,10 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
         eprintln!("held-out splice {k}: {err}");
         total_acc += correct as f64 / n as f64 / held.len() as f64;
     }
-    assert!(total_acc > 0.85, "held-out walk/run frame accuracy {total_acc}");
+    assert!(
+        total_acc > 0.85,
+        "held-out walk/run frame accuracy {total_acc}"
+    );
 
     // errors: label count, unknown truth label, composition flags without labels
     let (y, l, _) = splice(d, "bad", &[("35_05", "walk")]);
@@ -1420,12 +1469,25 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
     );
     std::fs::write(&l, "label\n".to_string() + &"jog\n".repeat(107)).unwrap();
     fails(
-        slds().arg("segment").arg(&out).arg(&y).arg("--truth").arg(&l),
-        &["bad_labels.csv", "\"jog\"", "not a block of the model (blocks: run, walk)"],
+        slds()
+            .arg("segment")
+            .arg(&out)
+            .arg(&y)
+            .arg("--truth")
+            .arg(&l),
+        &[
+            "bad_labels.csv",
+            "\"jog\"",
+            "not a block of the model (blocks: run, walk)",
+        ],
         None,
     );
     fails(
-        slds().arg("fit").arg(&y).args(["--reset", "--out"]).arg(d.join("bad.json")),
+        slds()
+            .arg("fit")
+            .arg(&y)
+            .args(["--reset", "--out"])
+            .arg(d.join("bad.json")),
         &["need --labels or --label-column"],
         Some(&d.join("bad.json")),
     );
@@ -1446,7 +1508,10 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
     let s = slds::learn::checkpoint::summary(&ck).unwrap();
     assert_eq!((s.kind.as_str(), s.finished.len()), ("labelled", 2));
     let out5 = d.join("walkrun5.json");
-    ok(fit(&label_files, &out5).arg("--checkpoint").arg(&ck).arg("--resume"));
+    ok(fit(&label_files, &out5)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .arg("--resume"));
     assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out4).unwrap());
     assert_eq!(std::fs::read(&out4).unwrap(), std::fs::read(&out5).unwrap());
 }
@@ -1473,8 +1538,18 @@ fn kill_and_resume(dir: &Path, extra: &[&str], min_iter: usize) {
     let base = |out: &Path| {
         let mut c = std::process::Command::new(assert_cmd::cargo::cargo_bin("slds"));
         c.arg("fit").args(&seqs).args([
-            "--regimes", "3", "--order", "2", "--iters", "25", "--tol", "0", "--cov-floor", "1e-4",
-            "--quiet", "--out",
+            "--regimes",
+            "3",
+            "--order",
+            "2",
+            "--iters",
+            "25",
+            "--tol",
+            "0",
+            "--cov-floor",
+            "1e-4",
+            "--quiet",
+            "--out",
         ]);
         c.arg(out).args(extra);
         c
@@ -1502,7 +1577,10 @@ fn kill_and_resume(dir: &Path, extra: &[&str], min_iter: usize) {
                 break;
             }
         }
-        assert!(child.try_wait().unwrap().is_none(), "slds fit ended before a checkpoint of {min_iter} iterations");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "slds fit ended before a checkpoint of {min_iter} iterations"
+        );
         assert!(t0.elapsed().as_secs() < 300, "no checkpoint after 300 s");
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
@@ -1517,7 +1595,10 @@ fn kill_and_resume(dir: &Path, extra: &[&str], min_iter: usize) {
     // resuming with other options or data is refused, and leaves the checkpoint alone
     let before = std::fs::read(&ck).unwrap();
     let mut other = base(&killed);
-    other.args(["--seed", "5", "--checkpoint"]).arg(&ck).arg("--resume");
+    other
+        .args(["--seed", "5", "--checkpoint"])
+        .arg(&ck)
+        .arg("--resume");
     fails(
         &mut Command::from_std(other),
         &["fit.ckpt", "does not belong to this fit", "seed"],
@@ -1528,8 +1609,18 @@ fn kill_and_resume(dir: &Path, extra: &[&str], min_iter: usize) {
         .arg("fit")
         .args(&seqs[1..])
         .args([
-            "--regimes", "3", "--order", "2", "--iters", "25", "--tol", "0", "--cov-floor", "1e-4",
-            "--quiet", "--out",
+            "--regimes",
+            "3",
+            "--order",
+            "2",
+            "--iters",
+            "25",
+            "--tol",
+            "0",
+            "--cov-floor",
+            "1e-4",
+            "--quiet",
+            "--out",
         ])
         .arg(&killed)
         .args(extra)
@@ -1572,7 +1663,14 @@ fn fit_with_restarts_killed_with_sigkill_and_resumed_is_bit_identical() {
     let dir = tempfile::tempdir().unwrap();
     kill_and_resume(
         dir.path(),
-        &["--restarts", "3", "--init", "kmeans-dyn", "--restart-mode", "reseed"],
+        &[
+            "--restarts",
+            "3",
+            "--init",
+            "kmeans-dyn",
+            "--restart-mode",
+            "reseed",
+        ],
         4,
     );
 }
@@ -1583,7 +1681,12 @@ fn checkpoint_flags_are_checked() {
     let y = fixture("two_regime.csv");
     let out = dir.path().join("m.json");
     fails(
-        slds().arg("fit").arg(&y).arg("--resume").arg("--out").arg(&out),
+        slds()
+            .arg("fit")
+            .arg(&y)
+            .arg("--resume")
+            .arg("--out")
+            .arg(&out),
         &["--checkpoint"],
         Some(&out),
     );

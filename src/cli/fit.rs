@@ -6,8 +6,8 @@ use anyhow::{anyhow, bail, Result};
 use ndarray::{Array2, ArrayView2};
 use slds::learn::persist::ModelFile;
 use slds::learn::{
-    fit_initialised, fit_labelled, fit_with_restarts, CheckpointConfig, EmConfig,
-    EmConfigChecked, FixedParams, InitConfig, InitMethod, LabelledConfig, Progress, RestartMode,
+    fit_initialised, fit_labelled, fit_with_restarts, CheckpointConfig, EmConfig, EmConfigChecked,
+    FixedParams, InitConfig, InitMethod, LabelledConfig, Progress, RestartMode,
 };
 
 use super::common::{self, EngineArg};
@@ -117,11 +117,11 @@ pub struct FitArgs {
     /// Write the EM state to this checkpoint file (atomically).
     #[arg(long, value_name = "FILE")]
     pub checkpoint: Option<PathBuf>,
-    /// Write the checkpoint every K EM iterations.
-    #[arg(long, value_name = "K", default_value_t = 1, requires = "checkpoint")]
-    pub checkpoint_every: usize,
+    /// Write the checkpoint every K EM iterations [default: 1].
+    #[arg(long, value_name = "K")]
+    pub checkpoint_every: Option<usize>,
     /// Continue from --checkpoint FILE (which must exist and match the data and options).
-    #[arg(long, requires = "checkpoint")]
+    #[arg(long)]
     pub resume: bool,
     /// Sticky self-transition pseudo-count added to the diagonal of the initial Z's counts
     /// (and of the AR-HMM's transition counts).
@@ -375,7 +375,10 @@ pub fn run(a: FitArgs) -> Result<()> {
     if !labelled && (a.reset || a.tie_emission || a.eps != 0.01) {
         bail!("--eps, --reset and --tie-emission compose a labelled fit; they need --labels or --label-column");
     }
-    if a.checkpoint_every == 0 {
+    if a.checkpoint.is_none() && (a.resume || a.checkpoint_every.is_some()) {
+        bail!("--resume and --checkpoint-every need --checkpoint FILE");
+    }
+    if a.checkpoint_every == Some(0) {
         bail!("--checkpoint-every must be at least 1");
     }
     let fixed = parse_fixed(&a.fix)?;
@@ -400,26 +403,25 @@ pub fn run(a: FitArgs) -> Result<()> {
         },
         other => slds::infer::AnyEngine::from_name(other.name())?,
     };
-    let (data, class_labels): (Vec<Array2<f64>>, Option<Vec<Vec<String>>>) =
-        match &a.label_column {
-            Some(col) => {
-                let (d, l) = a
-                    .sequences
-                    .iter()
-                    .map(|p| slds::io::read_sequence_with_labels(p, col))
-                    .collect::<Result<Vec<_>, _>>()?
-                    .into_iter()
-                    .unzip();
-                (d, Some(l))
-            }
-            None => (
-                a.sequences
-                    .iter()
-                    .map(|p| slds::io::read_sequence(p))
-                    .collect::<Result<_, _>>()?,
-                None,
-            ),
-        };
+    let (data, class_labels): (Vec<Array2<f64>>, Option<Vec<Vec<String>>>) = match &a.label_column {
+        Some(col) => {
+            let (d, l) = a
+                .sequences
+                .iter()
+                .map(|p| slds::io::read_sequence_with_labels(p, col))
+                .collect::<Result<Vec<_>, _>>()?
+                .into_iter()
+                .unzip();
+            (d, Some(l))
+        }
+        None => (
+            a.sequences
+                .iter()
+                .map(|p| slds::io::read_sequence(p))
+                .collect::<Result<_, _>>()?,
+            None,
+        ),
+    };
     let m = data[0].ncols();
     for (p, y) in a.sequences.iter().zip(&data).skip(1) {
         if y.ncols() != m {
@@ -451,7 +453,7 @@ pub fn run(a: FitArgs) -> Result<()> {
     if let Some(path) = &a.checkpoint {
         em = em.checkpoint_config(CheckpointConfig {
             path: path.clone(),
-            every: a.checkpoint_every,
+            every: a.checkpoint_every.unwrap_or(1),
             resume: a.resume,
         });
         if a.resume && !path.exists() {
@@ -490,13 +492,8 @@ pub fn run(a: FitArgs) -> Result<()> {
         return run_labelled(&a, &views, per_seq, init, &em);
     }
     let result = if a.restarts == 1 {
-        let (result, _report) = fit_initialised(&views, &init, &em).map_err(|e| {
-            anyhow!(
-                "initialisation ({}) and EM on {}: {e}",
-                a.init,
-                training()
-            )
-        })?;
+        let (result, _report) = fit_initialised(&views, &init, &em)
+            .map_err(|e| anyhow!("initialisation ({}) and EM on {}: {e}", a.init, training()))?;
         result
     } else {
         let r = fit_with_restarts(&views, &init, &em, a.restarts, a.seed)
@@ -636,8 +633,11 @@ fn run_labelled(
             bail!("label {n:?} contains white space (labels become block names; use e.g. `_`)");
         }
     }
-    let index: std::collections::HashMap<&str, usize> =
-        names.iter().enumerate().map(|(k, n)| (n.as_str(), k)).collect();
+    let index: std::collections::HashMap<&str, usize> = names
+        .iter()
+        .enumerate()
+        .map(|(k, n)| (n.as_str(), k))
+        .collect();
     let idx: Vec<Vec<usize>> = labels
         .iter()
         .map(|l| l.iter().map(|v| index[v.as_str()]).collect())

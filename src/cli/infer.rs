@@ -221,7 +221,13 @@ fn truth_report(
         "slds: frame accuracy {:.4} ({correct} of {n} frames)\nslds: confusion (rows = truth, columns = segmentation):\n",
         correct as f64 / n as f64
     );
-    let w = names.iter().map(|n| n.len()).max().unwrap_or(0).max(n.to_string().len()).max(5);
+    let w = names
+        .iter()
+        .map(|n| n.len())
+        .max()
+        .unwrap_or(0)
+        .max(n.to_string().len())
+        .max(5);
     out.push_str(&format!("{:<w$}", "truth"));
     for nm in names {
         out.push_str(&format!(" {nm:>w$}"));

@@ -297,7 +297,10 @@ fn diff_values(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &m
             let short = |v: &Value| {
                 let s = v.to_string();
                 if s.len() > 60 {
-                    format!("{}…", &s[..s.char_indices().nth(57).map_or(s.len(), |c| c.0)])
+                    format!(
+                        "{}…",
+                        &s[..s.char_indices().nth(57).map_or(s.len(), |c| c.0)]
+                    )
                 } else {
                     s
                 }
@@ -385,10 +388,7 @@ fn read_file(path: &Path) -> Result<FileDto, LearnError> {
         bincode::serde::decode_from_slice(&bytes[12..], bincode_config())
             .map_err(|e| bad(format!("corrupted or truncated: {e}")))?;
     if used != bytes.len() - 12 {
-        return Err(bad(format!(
-            "{} trailing bytes",
-            bytes.len() - 12 - used
-        )));
+        return Err(bad(format!("{} trailing bytes", bytes.len() - 12 - used)));
     }
     Ok(dto)
 }
@@ -494,11 +494,10 @@ impl Store {
     }
 
     fn write(&self, f: &FileDto) -> Result<(), LearnError> {
-        let payload = bincode::serde::encode_to_vec(f, bincode_config()).map_err(|e| {
-            LearnError::Format {
+        let payload =
+            bincode::serde::encode_to_vec(f, bincode_config()).map_err(|e| LearnError::Format {
                 reason: e.to_string(),
-            }
-        })?;
+            })?;
         let mut out = Vec::with_capacity(12 + payload.len());
         out.extend_from_slice(CHECKPOINT_MAGIC);
         out.extend_from_slice(&CHECKPOINT_VERSION.to_le_bytes());

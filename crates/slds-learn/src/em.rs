@@ -493,12 +493,7 @@ pub fn fit(
         sequences,
     );
     let store = Store::open(cfg, fp, 1)?.expect("checkpoint set");
-    let (_, r) = run_slot(
-        Some((&store, 0)),
-        || Ok((model, None)),
-        sequences,
-        cfg,
-    )?;
+    let (_, r) = run_slot(Some((&store, 0)), || Ok((model, None)), sequences, cfg)?;
     r
 }
 

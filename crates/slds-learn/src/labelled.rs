@@ -136,7 +136,10 @@ pub fn fit_labelled(
         ));
     }
     if names.is_empty() {
-        return Err(LearnError::config("names", "at least one label is required"));
+        return Err(LearnError::config(
+            "names",
+            "at least one label is required",
+        ));
     }
     for (k, n) in names.iter().enumerate() {
         if n.is_empty() || n.contains(',') || n.contains(char::is_whitespace) {

@@ -72,16 +72,16 @@ pub mod stable;
 pub mod tied;
 
 pub use arhmm::{fit_arhmm, ArHmm, ArHmmConfig, ArHmmFit};
-pub use diagnostics::{ModelDiagnostics, RegimeDiagnostics};
 pub use checkpoint::CheckpointConfig;
+pub use diagnostics::{ModelDiagnostics, RegimeDiagnostics};
 pub use em::{
-    em_iteration, fit, EmConfig, EmConfigChecked, EmStep, FitResult, FixedParams,
-    IterRecord, Progress, DEFAULT_COV_FLOOR, DEFAULT_MAX_ITER, DEFAULT_TOL,
+    em_iteration, fit, EmConfig, EmConfigChecked, EmStep, FitResult, FixedParams, IterRecord,
+    Progress, DEFAULT_COV_FLOOR, DEFAULT_MAX_ITER, DEFAULT_TOL,
 };
 pub use error::LearnError;
 pub use init::{
-    fit_initialised, fit_with_restarts, init_from_hmm, initialise, restart_method, InitConfig, InitMethod,
-    InitReport, RestartMode, RestartResult,
+    fit_initialised, fit_with_restarts, init_from_hmm, initialise, restart_method, InitConfig,
+    InitMethod, InitReport, RestartMode, RestartResult,
 };
 pub use labelled::{fit_labelled, label_segments, LabelledConfig, LabelledFit, Segment};
 pub use mstep::{Kept, KeptParam};

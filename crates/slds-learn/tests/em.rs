@@ -342,17 +342,29 @@ fn checkpoint_of_a_finished_fit_resumes_to_the_same_result() {
     let plain = fit(
         start.clone(),
         &views(&data),
-        &EmConfig::new(engine("gpb2")).max_iter(4).tol(0.0).check().unwrap(),
+        &EmConfig::new(engine("gpb2"))
+            .max_iter(4)
+            .tol(0.0)
+            .check()
+            .unwrap(),
     )
     .unwrap();
     let a = fit(start.clone(), &views(&data), &mk(false, 0.0)).unwrap();
     assert_eq!(dto(&a.model), dto(&plain.model));
     let s = slds_learn::checkpoint::summary(&path).unwrap();
-    assert_eq!((s.kind.as_str(), s.iterations, s.finished), ("fit", vec![Some(4)], vec![true]));
+    assert_eq!(
+        (s.kind.as_str(), s.iterations, s.finished),
+        ("fit", vec![Some(4)], vec![true])
+    );
     let b = fit(start.clone(), &views(&data), &mk(true, 0.0)).unwrap();
     assert_eq!(dto(&a.model), dto(&b.model));
     // not recomputed: even the wall times of the trace are the stored ones
-    let secs = |f: &slds_learn::FitResult| f.trace.iter().map(|r| r.seconds.to_bits()).collect::<Vec<_>>();
+    let secs = |f: &slds_learn::FitResult| {
+        f.trace
+            .iter()
+            .map(|r| r.seconds.to_bits())
+            .collect::<Vec<_>>()
+    };
     assert_eq!(secs(&a), secs(&b));
     assert_eq!(a.trace, b.trace);
     // another option, another start model or other data: typed errors naming the difference
@@ -377,10 +389,16 @@ fn checkpoint_of_a_finished_fit_resumes_to_the_same_result() {
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
     let e = fit(start.clone(), &views(&data), &mk(true, 0.0)).unwrap_err();
-    assert!(matches!(&e, LearnError::BadCheckpoint { reason, .. } if reason.contains("truncated")), "{e}");
+    assert!(
+        matches!(&e, LearnError::BadCheckpoint { reason, .. } if reason.contains("truncated")),
+        "{e}"
+    );
     slds_learn::save_model(&path, &start).unwrap();
     let e = fit(start.clone(), &views(&data), &mk(true, 0.0)).unwrap_err();
-    assert!(matches!(&e, LearnError::BadCheckpoint { reason, .. } if reason.contains("SLDSCKP")), "{e}");
+    assert!(
+        matches!(&e, LearnError::BadCheckpoint { reason, .. } if reason.contains("SLDSCKP")),
+        "{e}"
+    );
     // every = 0 is refused
     let bad = EmConfig::new(engine("gpb2"))
         .checkpoint_config(CheckpointConfig {
@@ -427,9 +445,15 @@ fn restarts_checkpoint_has_one_slot_per_restart_and_resumes() {
     assert_eq!(format!("{:?}", a.reports), format!("{:?}", b.reports));
     // another seed or restart count does not match
     let e = slds_learn::fit_with_restarts(&views(&data), &init, &mk(true), 3, 8).unwrap_err();
-    assert!(matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("seed")), "{e}");
+    assert!(
+        matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("seed")),
+        "{e}"
+    );
     let e = fit(truth.clone(), &views(&data), &mk(true)).unwrap_err();
-    assert!(matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("kind of fit")), "{e}");
+    assert!(
+        matches!(&e, LearnError::CheckpointMismatch { what, .. } if what.contains("kind of fit")),
+        "{e}"
+    );
 }
 
 #[test]

@@ -33,7 +33,9 @@ fn em(iters: usize) -> slds_learn::EmConfigChecked {
 fn brute_segments(labels: &[Vec<usize>]) -> Vec<Segment> {
     let mut out = Vec::new();
     for (k, l) in labels.iter().enumerate() {
-        let starts: Vec<usize> = (0..l.len()).filter(|&t| t == 0 || l[t] != l[t - 1]).collect();
+        let starts: Vec<usize> = (0..l.len())
+            .filter(|&t| t == 0 || l[t] != l[t - 1])
+            .collect();
         for (j, &s) in starts.iter().enumerate() {
             let e = starts.get(j + 1).copied().unwrap_or(l.len());
             out.push(Segment {
@@ -125,8 +127,14 @@ fn recovers_the_blocks_of_a_sampled_composite() {
         let fit = fit_labelled(&ys, &labels, &names, &cfg, &em(20)).unwrap();
         let blocks = fit.file.blocks.as_ref().unwrap();
         assert_eq!(blocks.len(), 2);
-        assert_eq!((blocks[0].name.as_str(), blocks[0].offset, blocks[0].len), ("a", 0, 2));
-        assert_eq!((blocks[1].name.as_str(), blocks[1].offset, blocks[1].len), ("b", 2, 2));
+        assert_eq!(
+            (blocks[0].name.as_str(), blocks[0].offset, blocks[0].len),
+            ("a", 0, 2)
+        );
+        assert_eq!(
+            (blocks[1].name.as_str(), blocks[1].offset, blocks[1].len),
+            ("b", 2, 2)
+        );
         // every frame of a long-enough segment went to its label's block
         let used: usize = fit.segments.iter().flatten().map(|s| s.len).sum();
         let short: usize = fit.skipped.iter().map(|s| s.len).sum();
