@@ -189,9 +189,9 @@ fn short_segments_are_skipped_and_a_label_without_long_ones_is_an_error() {
     assert_eq!(fit.segments[0].len(), 2);
     assert_eq!(fit.segments[1].len(), 1);
     // a label name that never occurs
-    let names3 = vec!["x".to_string(), "y".to_string(), "z".to_string()];
     let l0 = vec![0usize; 60];
-    let err = fit_labelled(&[y.view()], &[l0.clone()], &names3[..2], &cfg, &em(3)).unwrap_err();
+    let err =
+        fit_labelled(&[y.view()], std::slice::from_ref(&l0), &names, &cfg, &em(3)).unwrap_err();
     assert!(err.to_string().contains("\"y\" has no frames"), "{err}");
     // bad shapes and names
     let err = fit_labelled(&[y.view()], &[vec![0; 59]], &names, &cfg, &em(3)).unwrap_err();
