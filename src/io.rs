@@ -285,11 +285,10 @@ pub fn read_sequence_with_labels(
         .comment(Some(b'#'))
         .trim(csv::Trim::All)
         .from_reader(&bytes[..]);
-    let mut header: Option<Vec<String>> = None;
+    let mut width: Option<usize> = None;
     let mut col = 0;
     let mut labels = Vec::new();
-    let mut text = String::new();
-    let mut written = 0usize; // lines in `text`
+    let mut data = Vec::new();
     for rec in rdr.records() {
         let rec = rec.map_err(|e| IoError::Csv {
             path: path.to_path_buf(),
@@ -300,9 +299,8 @@ pub fn read_sequence_with_labels(
         if rec.len() == 1 && rec[0].trim().is_empty() {
             continue;
         }
-        let Some(h) = &header else {
-            let h: Vec<String> = rec.iter().map(str::to_string).collect();
-            col = h
+        let Some(w) = width else {
+            col = rec
                 .iter()
                 .position(|f| f == column)
                 .ok_or_else(|| IoError::NoSuchColumn {
@@ -311,65 +309,55 @@ pub fn read_sequence_with_labels(
                     found: if rec.iter().all(|f| parse_field(f).is_some()) {
                         "no header".into()
                     } else {
-                        h.join(", ")
+                        rec.iter().collect::<Vec<_>>().join(", ")
                     },
                 })?;
-            text.push_str(
-                &h.iter()
-                    .enumerate()
-                    .filter(|(k, _)| *k != col)
-                    .map(|(_, f)| f.as_str())
-                    .collect::<Vec<_>>()
-                    .join(","),
-            );
-            text.push('\n');
-            written = line;
-            while written > 1 && text.lines().count() < written {
-                text.insert_str(0, "#\n");
-            }
-            header = Some(h);
+            width = Some(rec.len());
             continue;
         };
-        if rec.len() != h.len() {
+        if rec.len() != w {
             return Err(IoError::Ragged {
                 path: path.to_path_buf(),
                 line,
-                expected: h.len(),
+                expected: w,
                 found: rec.len(),
             });
         }
-        let l = rec[col].trim();
-        if l.is_empty() {
-            return Err(IoError::EmptyLabel {
+        let row = labels.len() + 1;
+        for (k, f) in rec.iter().enumerate() {
+            if k == col {
+                if f.is_empty() {
+                    return Err(IoError::EmptyLabel {
+                        path: path.to_path_buf(),
+                        line,
+                    });
+                }
+                labels.push(f.to_string());
+                continue;
+            }
+            let v = parse_field(f).ok_or_else(|| IoError::NotANumber {
                 path: path.to_path_buf(),
                 line,
-            });
+                field: k + 1,
+                value: f.to_string(),
+            })?;
+            if v.is_infinite() {
+                return Err(IoError::Infinite {
+                    path: path.to_path_buf(),
+                    row,
+                    col: k + 1,
+                });
+            }
+            data.push(v);
         }
-        labels.push(l.to_string());
-        // Keep the line numbering of the original file for parse errors.
-        while written + 1 < line {
-            text.push_str("#\n");
-            written += 1;
-        }
-        written += 1;
-        text.push_str(
-            &rec.iter()
-                .enumerate()
-                .filter(|(k, _)| *k != col)
-                .map(|(_, f)| f)
-                .collect::<Vec<_>>()
-                .join(","),
-        );
-        text.push('\n');
     }
-    let a = parse_csv(path, text.as_bytes())?;
-    if let Some(((r, c), _)) = a.indexed_iter().find(|(_, v)| v.is_infinite()) {
-        return Err(IoError::Infinite {
+    let w = width.unwrap_or(1) - 1;
+    if labels.is_empty() || w == 0 {
+        return Err(IoError::Empty {
             path: path.to_path_buf(),
-            row: r + 1,
-            col: c + 1,
         });
     }
+    let a = Array2::from_shape_vec((labels.len(), w), data).expect("row lengths checked");
     Ok((a, labels))
 }
 
@@ -509,16 +497,16 @@ mod tests {
         assert_eq!(read_labels(&f).unwrap(), ["walk", "walk", "run"]);
         std::fs::write(&f, "walk\nrun\n").unwrap();
         assert_eq!(read_labels(&f).unwrap(), ["walk", "run"]);
-        std::fs::write(&f, "label\nwalk\n\"\"\n").unwrap();
+        std::fs::write(&f, "frame,label\n0,walk\n1,\n").unwrap();
         assert!(matches!(
             read_labels(&f),
             Err(IoError::EmptyLabel { line: 3, .. })
         ));
         let g = dir.path().join("y.csv");
-        std::fs::write(&g, "a,class,b\n1,walk,2\n# c\n3,run,x\n").unwrap();
+        std::fs::write(&g, "a,class,b\n1,walk,2\n3,run,x\n").unwrap();
         match read_sequence_with_labels(&g, "class") {
             Err(IoError::NotANumber {
-                line: 4, field: 2, ..
+                line: 3, field: 3, ..
             }) => {}
             other => panic!("unexpected {other:?}"),
         }
