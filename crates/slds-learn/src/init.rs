@@ -836,7 +836,7 @@ pub fn restart_method(cfg: &InitConfig, r: usize) -> InitMethod {
     }
 }
 
-/// `restarts` runs of [`initialise`] + [`fit`], restart `r` with method
+/// `restarts` runs of [`initialise`] + [`fit`](crate::fit), restart `r` with method
 /// [`restart_method`]`(init_cfg, r)` and seed [`restart_seed`]`(seed, r)`, in
 /// parallel over restarts; keeps the best final objective and reports every
 /// restart's objective and method. Deterministic for any thread count. Inner
@@ -879,7 +879,7 @@ pub fn fit_with_restarts(
 }
 
 /// [`initialise`] with `init_cfg` as it is (its method and seed), then
-/// [`fit`]; with a checkpoint, resumable like [`fit_with_restarts`] (the
+/// [`fit`](crate::fit); with a checkpoint, resumable like [`fit_with_restarts`] (the
 /// initialisation is not redone on resume).
 pub fn fit_initialised(
     sequences: &[ArrayView2<f64>],
