@@ -8,7 +8,7 @@ use ndarray::ArrayView2;
 
 use crate::infer::{AnyEngine, VariationalConfig};
 use crate::learn::{
-    fit, fit_with_restarts, initialise, DynamicsPrior, EmConfig, EmConfigChecked, FitResult,
+    fit_initialised, fit_with_restarts, DynamicsPrior, EmConfig, EmConfigChecked, FitResult,
     FixedParams, InitConfig, InitMethod, PriorMean, Progress, QPriorScale, RestartMode,
 };
 
@@ -26,6 +26,8 @@ impl Spelling {
     pub fn name(self, name: &str) -> String {
         match self {
             Spelling::Cli => format!("--{name}"),
+            // Python's `labels` keyword is the CLI's `--init-labels`.
+            Spelling::Python if name == "init-labels" => "labels".into(),
             Spelling::Python => name.replace('-', "_"),
         }
     }
@@ -84,6 +86,8 @@ pub struct FitOptions {
     pub prior_cv: Option<Vec<f64>>,
     /// Folds of the prior cross-validation (default 2).
     pub prior_cv_folds: usize,
+    /// Checkpoint of the EM state (`slds fit --checkpoint`; default none).
+    pub checkpoint: Option<crate::learn::CheckpointConfig>,
     /// `learned` (default) or `occupancy`.
     pub initial_state: String,
     /// Progress bar policy (the CLI: `Auto`, or `Never` with `--quiet`).
@@ -117,6 +121,7 @@ impl Default for FitOptions {
             sticky: 0.0,
             prior_cv: None,
             prior_cv_folds: 2,
+            checkpoint: None,
             initial_state: "learned".into(),
             progress: Progress::Auto,
         }
@@ -191,12 +196,12 @@ impl FitOptions {
         })?;
         match (method, &self.labels) {
             (InitMethod::Labels, None) => {
-                return Err(format!("{} labels needs {}", o("init"), o("labels")))
+                return Err(format!("{} labels needs {}", o("init"), o("init-labels")))
             }
             (m, Some(_)) if m != InitMethod::Labels => {
                 return Err(format!(
                     "{} is only used with {} labels (got {} {})",
-                    o("labels"),
+                    o("init-labels"),
                     o("init"),
                     o("init"),
                     self.init
@@ -267,8 +272,11 @@ impl FitOptions {
         init.seed = self.seed;
         init.ridge = self.ridge;
         init.cov_floor = self.cov_floor;
-        let em = self
-            .apply_priors(EmConfig::new(engine), sp)?
+        let mut em = self.apply_priors(EmConfig::new(engine), sp)?;
+        if let Some(c) = &self.checkpoint {
+            em = em.checkpoint_config(c.clone());
+        }
+        let em = em
             .max_iter(self.iters)
             .tol(self.tol)
             .fixed(fixed)
@@ -432,13 +440,9 @@ impl FitOptions {
             }
         };
         let (mut result, restarts, best_restart) = if self.restarts == 1 {
-            let (model, _report) = initialise(sequences, &init)
-                .map_err(|e| format!("initialisation ({}) on {what}: {e}", self.init))?;
-            (
-                fit(model, sequences, &em).map_err(|e| format!("EM on {what}: {e}"))?,
-                Vec::new(),
-                0,
-            )
+            let (result, _report) = fit_initialised(sequences, &init, &em)
+                .map_err(|e| format!("initialisation ({}) and EM on {what}: {e}", self.init))?;
+            (result, Vec::new(), 0)
         } else {
             let r = fit_with_restarts(sequences, &init, &em, self.restarts, self.seed)
                 .map_err(|e| format!("EM on {what}: {e}"))?;

@@ -6,7 +6,9 @@ use anyhow::{anyhow, bail, Result};
 use ndarray::{Array2, ArrayView2};
 use slds::fitting::{FitOptions, Spelling};
 use slds::learn::persist::ModelFile;
-use slds::learn::Progress;
+use slds::learn::{
+    fit_labelled, CheckpointConfig, EmConfigChecked, InitConfig, LabelledConfig, Progress,
+};
 
 use super::common::{self, EngineArg};
 
@@ -23,7 +25,7 @@ regressions and chain; it finds regimes that differ by their dynamics. `hmm` is 
 Gaussian-output HMM (it sees levels, not dynamics); `kmeans-dyn` is k-means++ on local mean and \
 local AR(1) fits over windows of 2*10+1 frames; `segments` is a random contiguous \
 segmentation; `arhmm-segments` is the AR-HMM started from one; `labels` reads the labels of \
---labels FILE: one integer label in 0..S-1 per frame, one per line (CSV; an optional header \
+--init-labels FILE: one integer label in 0..S-1 per frame, one per line (CSV; an optional header \
 naming a column `s`, `label` or `state` selects that column, otherwise the first column is \
 used), all training sequences concatenated in the order given. With --restarts R > 1, restart \
 0 uses --init and, under --restart-mode explore (default), restarts 1, 2, … cycle through \
@@ -41,7 +43,26 @@ whose data-dependent parts are fixed from the first E-step. Example: --max-spect
 one strength for all three priors by cross-validation over the training sequences instead.\n\n\
 Initial state (--initial-state): `learned` keeps EM's (where the training sequences start); \
 `occupancy` writes each regime's occupancy distribution (where its state is while it is \
-active), what a switch-reset composite (`slds compose --reset`) should enter a block through."
+active), what a switch-reset composite (`slds compose --reset`) should enter a block through.\n\n\
+Labelled fitting (--labels FILE or --label-column NAME): one block per class label, each \
+fitted (--regimes regimes, --init, --restarts) on that label's segments (maximal runs of \
+frames with one label), then composed as by `slds compose` (--eps, --reset, --tie-emission; \
+block names = the labels, sorted; numerically if all are integers) into a model for \
+`slds segment`. --labels gives one label per frame (one per line, any text without commas or \
+spaces; an optional header naming a column `label` selects it), once for all sequences \
+concatenated in order or once per sequence; --label-column NAME takes the labels from that \
+column of each sequence CSV instead. Segments shorter than --order + 1 frames are skipped with \
+a warning; a label without a longer segment is an error. Example:\n  \
+slds fit walk_jog1.csv walk_jog2.csv --labels labels.csv --regimes 2 --order 2 --reset \
+--initial-state occupancy --out walkjog.json\n  \
+slds segment walkjog.json clip.csv --truth clip_labels.csv --out seg.csv\n\n\
+Checkpoints (--checkpoint FILE): the EM state of every run (each restart, each block) is \
+written atomically after initialisation and every --checkpoint-every K iterations; \
+--resume continues from it, skipping finished runs, and ends with exactly the model of an \
+uninterrupted run. The checkpoint must have been written with the same data and options \
+(except --quiet, --out, --checkpoint-every), else an error names what differs. Example:\n  \
+slds fit y.csv --regimes 4 --checkpoint fit.ckpt --out m.json   (killed)\n  \
+slds fit y.csv --regimes 4 --checkpoint fit.ckpt --resume --out m.json"
 )]
 pub struct FitArgs {
     /// Training sequences (CSV or NPY, T × M each; same M).
@@ -78,9 +99,34 @@ pub struct FitArgs {
     #[arg(long, default_value = "arhmm", value_parser = clap::builder::PossibleValuesParser::new(
         ["hmm", "arhmm", "arhmm-segments", "kmeans-dyn", "segments", "labels"]))]
     pub init: String,
-    /// Per-frame labels for --init labels (all sequences concatenated; see below).
+    /// Per-frame regime labels for --init labels (integers, all sequences concatenated; see below).
+    #[arg(long, value_name = "FILE")]
+    pub init_labels: Option<PathBuf>,
+    /// Labelled fitting: per-frame class labels, once for all sequences or once per
+    /// sequence (repeat the flag); one block per label (see below).
+    #[arg(long, value_name = "FILE", conflicts_with = "label_column")]
+    pub labels: Vec<PathBuf>,
+    /// Labelled fitting with the labels in this column of every sequence CSV.
+    #[arg(long, value_name = "NAME")]
+    pub label_column: Option<String>,
+    /// Labelled fitting: probability of switching block at each step.
+    #[arg(long, default_value_t = 0.01)]
+    pub eps: f64,
+    /// Labelled fitting: switch-reset composite (as `slds compose --reset`).
     #[arg(long)]
-    pub labels: Option<PathBuf>,
+    pub reset: bool,
+    /// Labelled fitting: one shared emission (as `slds compose --tie-emission`).
+    #[arg(long)]
+    pub tie_emission: bool,
+    /// Write the EM state to this checkpoint file (atomically).
+    #[arg(long, value_name = "FILE")]
+    pub checkpoint: Option<PathBuf>,
+    /// Write the checkpoint every K EM iterations [default: 1].
+    #[arg(long, value_name = "K")]
+    pub checkpoint_every: Option<usize>,
+    /// Continue from --checkpoint FILE (which must exist and match the data and options).
+    #[arg(long)]
+    pub resume: bool,
     /// Sticky self-transition pseudo-count added to the diagonal of the initial Z's counts
     /// (and of the AR-HMM's transition counts).
     #[arg(long, default_value_t = 10.0)]
@@ -186,7 +232,7 @@ pub enum QScaleArg {
     Identity,
 }
 
-/// Reads `--labels`: one label per frame, sequences concatenated; splits it
+/// Reads `--init-labels`: one label per frame, sequences concatenated; splits it
 /// over the sequences (`lens`), naming the file and line of any bad entry.
 fn read_labels(path: &std::path::Path, lens: &[usize], regimes: usize) -> Result<Vec<Vec<usize>>> {
     let text = std::fs::read_to_string(path)
@@ -283,6 +329,7 @@ pub fn run(a: FitArgs) -> Result<()> {
         sticky: sp.sticky,
         prior_cv: sp.prior_cv.clone(),
         prior_cv_folds: sp.prior_cv_folds,
+        checkpoint: None,
         initial_state: a.initial_state.clone(),
         progress: if a.quiet {
             Progress::Never
@@ -290,19 +337,62 @@ pub fn run(a: FitArgs) -> Result<()> {
             Progress::Auto
         },
     };
-    if opts.init == "labels" && a.labels.is_none() {
-        bail!("--init labels needs --labels FILE");
+    if opts.init == "labels" && a.init_labels.is_none() {
+        bail!("--init labels needs --init-labels FILE");
+    }
+    let labelled = !a.labels.is_empty() || a.label_column.is_some();
+    if labelled && opts.init == "labels" {
+        bail!("--init labels cannot initialise a labelled fit (--labels / --label-column choose the block, not the regime)");
+    }
+    if !labelled && (a.reset || a.tie_emission || a.eps != 0.01) {
+        bail!("--eps, --reset and --tie-emission compose a labelled fit; they need --labels or --label-column");
+    }
+    if labelled && opts.prior_cv.is_some() {
+        bail!("--prior-cv is not available for a labelled fit (give the prior strengths)");
+    }
+    if a.checkpoint.is_none() && (a.resume || a.checkpoint_every.is_some()) {
+        bail!("--resume and --checkpoint-every need --checkpoint FILE");
+    }
+    if a.checkpoint_every == Some(0) {
+        bail!("--checkpoint-every must be at least 1");
+    }
+    if let Some(path) = &a.checkpoint {
+        if a.resume && !path.exists() {
+            bail!(
+                "--resume: no checkpoint at {} (run once without --resume to start one)",
+                path.display()
+            );
+        }
+        opts.checkpoint = Some(CheckpointConfig {
+            path: path.clone(),
+            every: a.checkpoint_every.unwrap_or(1),
+            resume: a.resume,
+        });
     }
     // Options first (before reading any file), with the CLI's flag names; the
     // labels are read once the sequence lengths are known.
     let mut pre = opts.clone();
-    pre.labels = a.labels.as_ref().map(|_| Vec::new());
+    pre.labels = a.init_labels.as_ref().map(|_| Vec::new());
     pre.configure(Spelling::Cli).map_err(|e| anyhow!(e))?;
-    let data: Vec<Array2<f64>> = a
-        .sequences
-        .iter()
-        .map(|p| slds::io::read_sequence(p))
-        .collect::<Result<_, _>>()?;
+    let (data, class_labels): (Vec<Array2<f64>>, Option<Vec<Vec<String>>>) = match &a.label_column {
+        Some(col) => {
+            let (d, l) = a
+                .sequences
+                .iter()
+                .map(|p| slds::io::read_sequence_with_labels(p, col))
+                .collect::<Result<Vec<_>, _>>()?
+                .into_iter()
+                .unzip();
+            (d, Some(l))
+        }
+        None => (
+            a.sequences
+                .iter()
+                .map(|p| slds::io::read_sequence(p))
+                .collect::<Result<_, _>>()?,
+            None,
+        ),
+    };
     let m = data[0].ncols();
     for (p, y) in a.sequences.iter().zip(&data).skip(1) {
         if y.ncols() != m {
@@ -315,9 +405,18 @@ pub fn run(a: FitArgs) -> Result<()> {
         }
     }
     let views: Vec<ArrayView2<f64>> = data.iter().map(|y| y.view()).collect();
-    if let Some(p) = &a.labels {
+    if let Some(p) = &a.init_labels {
         let lens: Vec<usize> = data.iter().map(|y| y.nrows()).collect();
         opts.labels = Some(read_labels(p, &lens, a.regimes)?);
+    }
+    if labelled {
+        let lens: Vec<usize> = data.iter().map(|y| y.nrows()).collect();
+        let per_seq = match class_labels {
+            Some(l) => l,
+            None => split_class_labels(&a.labels, &a.sequences, &lens)?,
+        };
+        let (init, em) = opts.configure(Spelling::Cli).map_err(|e| anyhow!(e))?;
+        return run_labelled(&a, &views, per_seq, init, &em);
     }
     let training = a
         .sequences
@@ -380,6 +479,159 @@ pub fn run(a: FitArgs) -> Result<()> {
             r.objective_kind
         )),
         result.final_objective(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Reads `--labels` (once for all sequences, or once per sequence) and splits
+/// it over the sequences, naming the files on a count mismatch.
+fn split_class_labels(
+    files: &[PathBuf],
+    sequences: &[PathBuf],
+    lens: &[usize],
+) -> Result<Vec<Vec<String>>> {
+    let total: usize = lens.iter().sum();
+    if files.len() == 1 {
+        let l = slds::io::read_labels(&files[0])?;
+        if l.len() != total {
+            bail!(
+                "{}: {} labels, but the training sequences have {total} frames ({}); give one label per frame, sequences concatenated in order, or one --labels file per sequence",
+                files[0].display(),
+                l.len(),
+                lens.iter().map(|l| l.to_string()).collect::<Vec<_>>().join(" + ")
+            );
+        }
+        let mut out = Vec::with_capacity(lens.len());
+        let mut at = 0;
+        for &n in lens {
+            out.push(l[at..at + n].to_vec());
+            at += n;
+        }
+        return Ok(out);
+    }
+    if files.len() != sequences.len() {
+        bail!(
+            "--labels given {} times for {} sequences (give it once for all sequences, or once per sequence)",
+            files.len(),
+            sequences.len()
+        );
+    }
+    files
+        .iter()
+        .zip(sequences)
+        .zip(lens)
+        .map(|((f, s), &n)| {
+            let l = slds::io::read_labels(f)?;
+            if l.len() != n {
+                bail!(
+                    "{}: {} labels, but {} has {n} frames",
+                    f.display(),
+                    l.len(),
+                    s.display()
+                );
+            }
+            Ok(l)
+        })
+        .collect()
+}
+
+/// The block names of class labels: sorted, numerically if all are integers.
+pub fn label_names(labels: &[Vec<String>]) -> Vec<String> {
+    let mut names: Vec<String> = labels.iter().flatten().cloned().collect();
+    names.sort();
+    names.dedup();
+    if names.iter().all(|n| n.parse::<i64>().is_ok()) {
+        names.sort_by_key(|n| n.parse::<i64>().unwrap_or(0));
+    }
+    names
+}
+
+/// `slds fit --labels` / `--label-column`.
+fn run_labelled(
+    a: &FitArgs,
+    views: &[ArrayView2<f64>],
+    labels: Vec<Vec<String>>,
+    init: InitConfig,
+    em: &EmConfigChecked,
+) -> Result<()> {
+    if !(a.eps.is_finite() && (0.0..=1.0).contains(&a.eps)) {
+        bail!("--eps must be in [0, 1], got {}", a.eps);
+    }
+    let names = label_names(&labels);
+    for n in &names {
+        if n.contains(char::is_whitespace) {
+            bail!("label {n:?} contains white space (labels become block names; use e.g. `_`)");
+        }
+    }
+    let index: std::collections::HashMap<&str, usize> = names
+        .iter()
+        .enumerate()
+        .map(|(k, n)| (n.as_str(), k))
+        .collect();
+    let idx: Vec<Vec<usize>> = labels
+        .iter()
+        .map(|l| l.iter().map(|v| index[v.as_str()]).collect())
+        .collect();
+    let cfg = LabelledConfig {
+        init,
+        restarts: a.restarts,
+        compose: slds::infer::ComposeOptions {
+            eps: a.eps,
+            reset: a.reset,
+            tie_emission: a.tie_emission,
+        },
+        occupancy_entry: a.initial_state == "occupancy",
+    };
+    let training = a
+        .sequences
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    let r = fit_labelled(views, &idx, &names, &cfg, em)
+        .map_err(|e| anyhow!("labelled fit on {training}: {e}"))?;
+    if !r.skipped.is_empty() {
+        let list: Vec<String> = r
+            .skipped
+            .iter()
+            .take(5)
+            .map(|s| {
+                format!(
+                    "{} frames {}..{} ({})",
+                    a.sequences[s.sequence].display(),
+                    s.start,
+                    s.start + s.len,
+                    names[s.label]
+                )
+            })
+            .collect();
+        eprintln!(
+            "slds: warning: skipped {} segment(s) shorter than order + 1 = {} frames: {}{}",
+            r.skipped.len(),
+            a.order + 1,
+            list.join(", "),
+            if r.skipped.len() > 5 { ", …" } else { "" }
+        );
+    }
+    for (b, f) in r.fits.iter().enumerate() {
+        let frames: usize = r.segments[b].iter().map(|s| s.len).sum();
+        eprintln!(
+            "slds: block {}: {} segment(s), {frames} frames, best restart {} ({}), {} EM iterations ({}), final {:.6}",
+            names[b],
+            r.segments[b].len(),
+            f.best_restart,
+            f.inits[f.best_restart].name(),
+            f.best.iterations,
+            if f.best.converged { "converged" } else { "iteration cap" },
+            f.best.final_objective()
+        );
+    }
+    common::save_model_file(&a.out, &r.file)?;
+    eprintln!(
+        "slds: composite of {} block(s) ({}) -> {}",
+        names.len(),
+        names.join(", "),
         a.out.display()
     );
     Ok(())

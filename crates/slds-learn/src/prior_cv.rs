@@ -117,7 +117,10 @@ pub fn cross_validate_prior_strength(
                 .filter(|(j, _)| j % folds != f)
                 .map(|(_, y)| *y)
                 .collect();
-            let cfg = with_prior_strength(em, grid[g]).check().map_err(wrap)?;
+            // The candidates' fits are not checkpointed (only the final fit is).
+            let mut c = with_prior_strength(em, grid[g]);
+            c.checkpoint = None;
+            let cfg = c.check().map_err(wrap)?;
             let (m0, _) = initialise(&train, init).map_err(wrap)?;
             let mut model = fit(m0, &train, &cfg).map_err(wrap)?.model;
             model.initial = occupancy_states(

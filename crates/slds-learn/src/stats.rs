@@ -322,8 +322,9 @@ where
         let (new, info) = m_step_from_stats(&model, &stats, cfg, pr)?;
         model = new;
         iterations += 1;
-        if let Some(path) = &c.checkpoint {
-            save_model(path, &model)?;
+        if let Some(ck) = &c.checkpoint {
+            // `fit_from_stats` keeps the last model only (no resumable state).
+            save_model(&ck.path, &model)?;
         }
         pending = Some((info, t0));
     }

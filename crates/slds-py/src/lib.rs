@@ -921,6 +921,7 @@ fn options(
         // `slds fit --prior-cv` is not exposed to Python yet.
         prior_cv: None,
         prior_cv_folds: 2,
+        checkpoint: None,
         initial_state: initial_state.to_string(),
         progress: Progress::Never,
     }
