@@ -55,7 +55,6 @@ pub fn with_prior_strength(cfg: &EmConfig, kappa: f64) -> EmConfig {
     }
     let mut dp = cfg
         .dynamics_prior
-        .clone()
         .unwrap_or_else(|| DynamicsPrior::new(kappa, PriorMean::Pooled));
     dp.strength = kappa;
     dp.q_strength = kappa;
