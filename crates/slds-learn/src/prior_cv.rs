@@ -6,7 +6,8 @@
 //! data each regime gets and on how far the regimes are from the pooled
 //! dynamics, so it is chosen from the data: the training sequences are dealt
 //! into `k` folds (sequence `j` into fold `j mod k`); for every candidate `κ`
-//! and every fold a model is initialised and fitted on the other folds with
+//! and every fold a model is initialised (once, from `init`: no restarts) and
+//! fitted on the other folds with
 //! every prior strength set to `κ` ([`with_prior_strength`]), and scored by
 //! the log-likelihood of the held-out fold under the GPB2 filter (its
 //! approximate `log p(Y)`, the sum of one-step predictive log-densities), per
