@@ -248,7 +248,11 @@ fn python(root: &Path, rest: &[String]) -> Result<()> {
     if release {
         build.arg("--release");
     } else {
-        build.args(["--profile", "dev"]);
+        // The test wheel links the system OpenBLAS of this machine. Repairing it
+        // (bundling OpenBLAS) patches cargo's own build of the library in
+        // place, which cargo then keeps, so a second run could not repair it
+        // again; only the distributable (--release) wheel is repaired.
+        build.args(["--profile", "dev", "--auditwheel", "skip"]);
     }
     step("maturin build", build)?;
     let wheel = std::fs::read_dir(&wheels)?
@@ -293,30 +297,12 @@ fn ensure_python() -> Result<PathBuf> {
     if works("python3") {
         return Ok(PathBuf::from("python3"));
     }
-    let is_root = Command::new("id")
-        .arg("-u")
-        .output()
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
-        .unwrap_or(false);
-    let has_apt = Command::new("apt-get").arg("--version").output().is_ok();
-    if is_root && has_apt {
-        println!("xtask: python3 with venv not found; installing python3-venv with apt-get");
-        let mut up = Command::new("apt-get");
-        up.args(["update", "-qq"]);
-        status(up, "apt-get update")?;
-        let mut inst = Command::new("apt-get");
-        inst.env("DEBIAN_FRONTEND", "noninteractive").args([
-            "install",
-            "-y",
-            "-qq",
-            "python3",
-            "python3-venv",
-            "python3-pip",
-        ]);
-        status(inst, "apt-get install python3 python3-venv python3-pip")?;
-        if works("python3") {
-            return Ok(PathBuf::from("python3"));
-        }
+    if apt_install(
+        &["python3", "python3-venv", "python3-pip"],
+        "python3 with venv not found",
+    )? && works("python3")
+    {
+        return Ok(PathBuf::from("python3"));
     }
     bail!("Python 3 with the venv module is required: install it (Debian/Ubuntu: `sudo apt-get install python3-venv`)")
 }
@@ -336,26 +322,10 @@ fn ensure_blas() -> Result<()> {
     if blas_present() {
         return Ok(());
     }
-    let is_root = Command::new("id")
-        .arg("-u")
-        .output()
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
-        .unwrap_or(false);
-    let has_apt = Command::new("apt-get").arg("--version").output().is_ok();
-    if is_root && has_apt {
-        println!("xtask: libopenblas-dev not found; installing it with apt-get");
-        let mut up = Command::new("apt-get");
-        up.args(["update", "-qq"]);
-        status(up, "apt-get update")?;
-        let mut inst = Command::new("apt-get");
-        inst.env("DEBIAN_FRONTEND", "noninteractive").args([
-            "install",
-            "-y",
-            "-qq",
-            "libopenblas-dev",
-            "pkg-config",
-        ]);
-        status(inst, "apt-get install libopenblas-dev pkg-config")?;
+    if apt_install(
+        &["libopenblas-dev", "pkg-config"],
+        "libopenblas-dev not found",
+    )? {
         if blas_present() {
             return Ok(());
         }
@@ -364,6 +334,30 @@ fn ensure_blas() -> Result<()> {
     bail!(
         "OpenBLAS with LAPACK is required: install `libopenblas-dev` (Debian/Ubuntu: `sudo apt-get install libopenblas-dev pkg-config`)"
     )
+}
+
+/// Installs `pkgs` with apt-get when running as root on a system with apt
+/// (saying `why` first); `Ok(false)` when it cannot (not root, no apt-get).
+fn apt_install(pkgs: &[&str], why: &str) -> Result<bool> {
+    let is_root = Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+        .unwrap_or(false);
+    let has_apt = Command::new("apt-get").arg("--version").output().is_ok();
+    if !(is_root && has_apt) {
+        return Ok(false);
+    }
+    println!("xtask: {why}; installing {} with apt-get", pkgs.join(" "));
+    let mut up = Command::new("apt-get");
+    up.args(["update", "-qq"]);
+    status(up, "apt-get update")?;
+    let mut inst = Command::new("apt-get");
+    inst.env("DEBIAN_FRONTEND", "noninteractive")
+        .args(["install", "-y", "-qq"])
+        .args(pkgs);
+    status(inst, &format!("apt-get install {}", pkgs.join(" ")))?;
+    Ok(true)
 }
 
 fn blas_present() -> bool {
