@@ -253,6 +253,18 @@ fn python(root: &Path, rest: &[String]) -> Result<()> {
         // place, which cargo then keeps, so a second run could not repair it
         // again; only the distributable (--release) wheel is repaired.
         build.args(["--profile", "dev", "--auditwheel", "skip"]);
+        // Trees where an earlier version repaired the test wheel still hold the
+        // patched library; remove it so cargo links it afresh (seconds).
+        for stale in [
+            "target/debug/deps/lib_slds.so",
+            "target/maturin/lib_slds.so",
+        ] {
+            let p = root.join(stale);
+            if p.exists() {
+                std::fs::remove_file(&p)
+                    .with_context(|| format!("cannot remove {}", p.display()))?;
+            }
+        }
     }
     step("maturin build", build)?;
     let wheel = std::fs::read_dir(&wheels)?
