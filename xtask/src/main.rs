@@ -130,6 +130,13 @@ fn test(root: &Path, rest: &[String]) -> Result<()> {
     }
     ensure_blas()?;
     let t0 = std::time::Instant::now();
+    // The Python environment (venv, PyPI downloads) is set up beside the
+    // builds; the Python step waits for it.
+    let py_env = {
+        let root = root.to_path_buf();
+        std::thread::spawn(move || python_env(&root))
+    };
+    warn_on_feature_drift();
     step("cargo fmt --all --check", {
         let mut c = cargo();
         c.args(["fmt", "--all", "--check"]);
@@ -152,10 +159,25 @@ fn test(root: &Path, rest: &[String]) -> Result<()> {
         c.args(["test", "--workspace"]);
         c
     })?;
+    // Every later step runs binaries of this one build: `cargo run -p X` or
+    // `cargo build -p X` would resolve the dependencies' features for X alone,
+    // differently from the workspace's test build, and compile everything again.
+    step(
+        "cargo build --workspace --bins --tests (the tests' build)",
+        {
+            let mut c = cargo();
+            c.args(["build", "--quiet", "--workspace", "--bins", "--tests"]);
+            c
+        },
+    )?;
+    let bin = |name: &str| {
+        root.join("target/debug")
+            .join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
+    };
+    let experiments_bin = bin("slds-experiments");
     step("check-engines --short", {
-        let mut c = cargo();
-        c.args(["run", "--quiet", "-p", "slds-experiments", "--"])
-            .args(["check-engines", "--short"]);
+        let mut c = Command::new(&experiments_bin);
+        c.args(["check-engines", "--short"]);
         c
     })?;
     // The paper's experiments on the real motion capture, quick version; the
@@ -163,9 +185,8 @@ fn test(root: &Path, rest: &[String]) -> Result<()> {
     let data = root.join("../shared/mocap/cmu");
     if data.is_dir() {
         step("paper --quick on ../shared/mocap/cmu", {
-            let mut c = cargo();
-            c.args(["run", "--quiet", "-p", "slds-experiments", "--"])
-                .args(["paper", "--quick", "--verify", "--data"])
+            let mut c = Command::new(&experiments_bin);
+            c.args(["paper", "--quick", "--verify", "--data"])
                 .arg(&data)
                 .arg("--out")
                 .arg(root.join("target/paper-quick"));
@@ -184,13 +205,55 @@ fn test(root: &Path, rest: &[String]) -> Result<()> {
     }
     let t = std::time::Instant::now();
     println!("xtask: == python (wheel + pytest)");
-    python(root, &[])?;
+    let vpy = match py_env.join() {
+        Ok(r) => r.context("setting up the Python environment")?,
+        Err(_) => bail!("the Python environment setup panicked"),
+    };
+    python_tests(root, &vpy, false, Some(bin("slds")))?;
     println!("xtask: ok python ({:.0} s)", t.elapsed().as_secs_f64());
     println!(
         "xtask: all checks passed in {:.0} s",
         t0.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// maturin builds `slds-py` alone, so cargo resolves the dependencies'
+/// features for it alone; when they differ from the workspace test build's
+/// (see the note in crates/slds-py/Cargo.toml), the wheel build recompiles
+/// the whole workspace. Says so, with the packages that differ.
+fn warn_on_feature_drift() {
+    let sets = |args: &[&str]| -> Option<std::collections::BTreeSet<String>> {
+        let out = cargo()
+            .args(["tree", "--quiet", "--prefix", "none", "-f", "{p} [{f}]"])
+            .args(args)
+            .output()
+            .ok()?;
+        out.status.success().then(|| {
+            String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .map(|l| l.trim_end_matches(" (*)").to_string())
+                .collect()
+        })
+    };
+    let (Some(all), Some(py)) = (
+        sets(&["--workspace", "-e", "normal,build,dev"]),
+        sets(&["-p", "slds-py", "-e", "normal,build"]),
+    ) else {
+        return;
+    };
+    let differ: Vec<&String> = py.difference(&all).collect();
+    if !differ.is_empty() {
+        println!(
+            "xtask: warning: slds-py resolves other features than the workspace for {} \
+             (the wheel build will recompile; update the list in crates/slds-py/Cargo.toml)",
+            differ
+                .iter()
+                .map(|s| s.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
 }
 
 /// `cargo xtask python`: venv, wheel, install, pytest (see the usage text).
@@ -200,6 +263,13 @@ fn python(root: &Path, rest: &[String]) -> Result<()> {
         [r] if r == "--release" => true,
         other => bail!("`cargo xtask python` takes only --release (got {other:?})"),
     };
+    let vpy = python_env(root)?;
+    python_tests(root, &vpy, release, None)
+}
+
+/// The virtual environment in target/py-venv with maturin, numpy, pytest and
+/// dask from PyPI; returns its interpreter.
+fn python_env(root: &Path) -> Result<PathBuf> {
     let py = ensure_python()?;
     let venv = root.join("target/py-venv");
     let vpy = venv.join("bin/python");
@@ -223,6 +293,16 @@ fn python(root: &Path, rest: &[String]) -> Result<()> {
         pip,
         "pip install maturin[patchelf] numpy pytest dask[distributed]",
     )?;
+    Ok(vpy)
+}
+
+/// Builds the wheel with the environment's maturin, installs it and runs the
+/// pytest suite against the command-line tool `cli` (built here when `None`).
+fn python_tests(root: &Path, vpy: &Path, release: bool, cli: Option<PathBuf>) -> Result<()> {
+    let venv = vpy
+        .parent()
+        .and_then(Path::parent)
+        .context("the venv interpreter has no venv directory")?;
     let wheels = root.join("target/wheels");
     // Old wheels would be picked up by the install below: start clean.
     if wheels.is_dir() {
@@ -272,7 +352,7 @@ fn python(root: &Path, rest: &[String]) -> Result<()> {
         .map(|e| e.path())
         .find(|p| p.extension().is_some_and(|x| x == "whl"))
         .context("maturin built no wheel in target/wheels")?;
-    let mut inst = Command::new(&vpy);
+    let mut inst = Command::new(vpy);
     inst.args([
         "-m",
         "pip",
@@ -283,17 +363,19 @@ fn python(root: &Path, rest: &[String]) -> Result<()> {
     ])
     .arg(&wheel);
     status(inst, "pip install the wheel")?;
-    // The tests compare with the command-line tool (dev profile, shared with `cargo test`).
-    let mut cli = cargo();
-    cli.args(["build", "--quiet", "-p", "slds", "--bin", "slds"]);
-    status(cli, "cargo build -p slds --bin slds")?;
-    let mut t = Command::new(&vpy);
-    t.env("SLDS_CLI", root.join("target/debug/slds")).args([
-        "-m",
-        "pytest",
-        "-q",
-        "crates/slds-py/pytests",
-    ]);
+    // The tests compare with the command-line tool (dev profile).
+    let cli = match cli {
+        Some(p) => p,
+        None => {
+            let mut c = cargo();
+            c.args(["build", "--quiet", "-p", "slds", "--bin", "slds"]);
+            status(c, "cargo build -p slds --bin slds")?;
+            root.join("target/debug/slds")
+        }
+    };
+    let mut t = Command::new(vpy);
+    t.env("SLDS_CLI", cli)
+        .args(["-m", "pytest", "-q", "crates/slds-py/pytests"]);
     step("pytest crates/slds-py/pytests", t)
 }
 
