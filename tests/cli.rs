@@ -1520,6 +1520,32 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
         .arg(&out3));
     assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out3).unwrap());
 
+    // the blocks fitted separately keep their own R (a list of emissions);
+    // --tie-r learns one R jointly: one shared emission, the joint EM reported
+    assert!(v["emission"].is_array(), "{}", v["emission"]);
+    let out4 = d.join("walkrun_tied.json");
+    let o = fit(&label_files, &out4).arg("--tie-r").output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("slds: tied R: "), "{err}");
+    let v4: Value = serde_json::from_str(&std::fs::read_to_string(&out4).unwrap()).unwrap();
+    assert!(v4["emission"].is_object(), "{}", v4["emission"]);
+    assert_eq!(v4["blocks"], v["blocks"]);
+    fails(
+        fit(&label_files, &out4).args(["--tie-r", "--fix", "d"]),
+        &["tie_r", "C and d held fixed"],
+        None,
+    );
+    fails(
+        slds()
+            .arg("fit")
+            .args(&seqs)
+            .args(["--tie-r", "--out"])
+            .arg(d.join("x.json")),
+        &["--tie-r", "need --labels"],
+        Some(&d.join("x.json")),
+    );
+
     // held-out trials: segment with --truth
     let mut total_acc = 0.0;
     let held = [("35_05", "35_22"), ("35_07", "35_24"), ("35_08", "35_26")];

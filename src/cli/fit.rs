@@ -47,7 +47,8 @@ active), what a switch-reset composite (`slds compose --reset`) should enter a b
 Labelled fitting (--labels FILE or --label-column NAME): one block per class label, each \
 fitted (--regimes regimes, --init, --restarts) on that label's segments (maximal runs of \
 frames with one label), then composed as by `slds compose` (--eps, --reset, --tie-emission; \
-block names = the labels, sorted; numerically if all are integers) into a model for \
+--tie-r instead learns one R for all blocks jointly, EM continuing from each block's best \
+restart, as the paper's walk and jog models share C and R; block names = the labels, sorted; numerically if all are integers) into a model for \
 `slds segment`. --labels gives one label per frame (one per line, any text without commas or \
 spaces; an optional header naming a column `label` selects it), once for all sequences \
 concatenated in order or once per sequence; --label-column NAME takes the labels from that \
@@ -118,6 +119,11 @@ pub struct FitArgs {
     /// Labelled fitting: one shared emission (as `slds compose --tie-emission`).
     #[arg(long)]
     pub tie_emission: bool,
+    /// Labelled fitting: learn one R for all blocks jointly (EM continues from each
+    /// block's best restart with a shared R, as the paper's walk and jog models);
+    /// implies --tie-emission; needs c and d in --fix (the default).
+    #[arg(long)]
+    pub tie_r: bool,
     /// Write the EM state to this checkpoint file (atomically).
     #[arg(long, value_name = "FILE")]
     pub checkpoint: Option<PathBuf>,
@@ -344,8 +350,8 @@ pub fn run(a: FitArgs) -> Result<()> {
     if labelled && opts.init == "labels" {
         bail!("--init labels cannot initialise a labelled fit (--labels / --label-column choose the block, not the regime)");
     }
-    if !labelled && (a.reset || a.tie_emission || a.eps != 0.01) {
-        bail!("--eps, --reset and --tie-emission compose a labelled fit; they need --labels or --label-column");
+    if !labelled && (a.reset || a.tie_emission || a.tie_r || a.eps != 0.01) {
+        bail!("--eps, --reset, --tie-emission and --tie-r compose a labelled fit; they need --labels or --label-column");
     }
     if labelled && opts.prior_cv.is_some() {
         bail!("--prior-cv is not available for a labelled fit (give the prior strengths)");
@@ -582,6 +588,7 @@ fn run_labelled(
             tie_emission: a.tie_emission,
         },
         occupancy_entry: a.initial_state == "occupancy",
+        tie_r: a.tie_r,
     };
     let training = a
         .sequences
@@ -625,6 +632,18 @@ fn run_labelled(
             f.best.iterations,
             if f.best.converged { "converged" } else { "iteration cap" },
             f.best.final_objective()
+        );
+    }
+    if let Some(t) = &r.tied {
+        let total: f64 = t.iter().map(|f| f.final_objective()).sum();
+        eprintln!(
+            "slds: tied R: {} joint EM iterations ({}), final {total:.6} (sum over the blocks)",
+            t[0].iterations,
+            if t[0].converged {
+                "converged"
+            } else {
+                "iteration cap"
+            },
         );
     }
     common::save_model_file(&a.out, &r.file)?;

@@ -15,25 +15,32 @@
 //!    sequence), by the restarts of [`fit_with_restarts`](crate::fit_with_restarts)
 //!    with [`LabelledConfig::init`] and seed `init.seed` (restart 0 uses
 //!    `init.method`); blocks run in parallel, results in label order;
-//! 4. optionally replaces each block's initial states by its occupancy
+//! 4. optionally ([`LabelledConfig::tie_r`]) continues EM jointly over the
+//!    blocks, from each block's best restart, with one observation noise `R`
+//!    shared by all of them ([`crate::fit_tied_r`]: the paper's walk and jog
+//!    models share `C` and `R`), for up to the iteration cap of `em` again;
+//! 5. optionally replaces each block's initial states by its occupancy
 //!    distributions on its segments ([`crate::occupancy_states`]: the entry
 //!    distribution a switch-reset composite should use);
-//! 5. composes the blocks with [`compose_with`] ([`LabelledConfig::compose`])
-//!    and names them ([`Block`]), as `slds compose` does.
+//! 6. composes the blocks with [`compose_with`] ([`LabelledConfig::compose`];
+//!    with `tie_r` always with a tied emission) and names them ([`Block`]), as
+//!    `slds compose` does.
 //!
 //! With a checkpoint in the EM options ([`crate::EmConfig::checkpoint`]) the
 //! fit is resumable: the checkpoint holds every block's restarts
-//! ([`crate::checkpoint`]).
+//! ([`crate::checkpoint`]); the joint tied-`R` stage is not checkpointed:
+//! a resumed fit runs it again from the restored restarts, with the same
+//! result.
 
 use ndarray::{s, ArrayView2};
 use serde::{Deserialize, Serialize};
 use slds_infer::{compose_with, ComposeOptions, SldsModel};
 
 use crate::checkpoint::{Fingerprint, Store};
-use crate::em::EmConfigChecked;
+use crate::em::{EmConfigChecked, FitResult};
 use crate::init::{run_restarts, InitConfig, RestartResult};
 use crate::persist::{Block, ModelFile};
-use crate::{occupancy_states, LearnError};
+use crate::{fit_tied_r, occupancy_states, LearnError};
 
 /// A maximal run of frames with one label.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -84,6 +91,10 @@ pub struct LabelledConfig {
     /// Replace each block's initial states by its occupancy distributions on
     /// its segments before composing (default false).
     pub occupancy_entry: bool,
+    /// Learn one `R` for all blocks jointly (module docs, step 4; default
+    /// false). Needs `C` and `d` held fixed and `R` learned, and implies a
+    /// tied emission in the composite.
+    pub tie_r: bool,
 }
 
 impl LabelledConfig {
@@ -94,6 +105,7 @@ impl LabelledConfig {
             restarts: 1,
             compose: ComposeOptions::new(0.01),
             occupancy_entry: false,
+            tie_r: false,
         }
     }
 }
@@ -105,6 +117,9 @@ pub struct LabelledFit {
     pub file: ModelFile,
     /// The fit of every block (with every restart's objective).
     pub fits: Vec<RestartResult>,
+    /// With [`LabelledConfig::tie_r`]: the joint EM of every block with the
+    /// shared `R` (its trace; its `model` is the block that was composed).
+    pub tied: Option<Vec<FitResult>>,
     /// The segments each block was fitted on.
     pub segments: Vec<Vec<Segment>>,
     /// Segments left out for being shorter than `order + 1` frames.
@@ -134,6 +149,21 @@ pub fn fit_labelled(
             "init.method",
             "`labels` cannot initialise a labelled fit (the labels choose the block, not the regime)",
         ));
+    }
+    if cfg.tie_r {
+        let f = em.inner().fixed;
+        if !(f.c && f.d) {
+            return Err(LearnError::config(
+                "tie_r",
+                "a tied R needs C and d held fixed (they would differ between the blocks)",
+            ));
+        }
+        if f.r {
+            return Err(LearnError::config(
+                "tie_r",
+                "a tied R is learned; with R held fixed there is nothing to tie",
+            ));
+        }
     }
     if names.is_empty() {
         return Err(LearnError::config(
@@ -242,19 +272,26 @@ pub fn fit_labelled(
             })
             .collect::<Result<_, _>>()?
     };
-    let mut models: Vec<SldsModel> = Vec::with_capacity(fits.len());
-    for (b, f) in fits.iter().enumerate() {
-        let mut m = f.best.model.clone();
+    let mut models: Vec<SldsModel> = fits.iter().map(|f| f.best.model.clone()).collect();
+    let tied = if cfg.tie_r {
+        let r = fit_tied_r(models, &views, em)?;
+        models = r.iter().map(|f| f.model.clone()).collect();
+        Some(r)
+    } else {
+        None
+    };
+    for (b, m) in models.iter_mut().enumerate() {
         if cfg.occupancy_entry {
             let c = em.inner();
-            let occ = occupancy_states(&m, &views[b], &c.engine, c.cov_floor, c.min_weight)
+            let occ = occupancy_states(m, &views[b], &c.engine, c.cov_floor, c.min_weight)
                 .map_err(|e| block_error(&names[b], e))?;
             m.initial = occ.states;
         }
-        models.push(m);
     }
     let refs: Vec<&SldsModel> = models.iter().collect();
-    let comp = compose_with(&refs, cfg.compose)?;
+    let mut compose = cfg.compose;
+    compose.tie_emission |= cfg.tie_r;
+    let comp = compose_with(&refs, compose)?;
     let blocks = names
         .iter()
         .enumerate()
@@ -270,6 +307,7 @@ pub fn fit_labelled(
             blocks: Some(blocks),
         },
         fits,
+        tied,
         segments,
         skipped,
     })

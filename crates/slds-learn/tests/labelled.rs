@@ -202,3 +202,102 @@ fn short_segments_are_skipped_and_a_label_without_long_ones_is_an_error() {
     let err = fit_labelled(&[y.view()], &[l0], &bad, &cfg, &em(3)).unwrap_err();
     assert!(err.to_string().contains("given twice"), "{err}");
 }
+
+/// `tie_r`: the blocks continue EM jointly with one `R` from their best
+/// restarts — exactly `fit_tied_r` on those models — and the composite has
+/// that `R` as its one shared emission; it needs `C`, `d` fixed and `R` learned.
+#[test]
+fn tied_r_continues_jointly_from_the_best_restarts() {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let parts = [block(&mut rng, 1), block(&mut rng, 1)];
+    let truth = compose_with(&[&parts[0], &parts[1]], ComposeOptions::new(0.02)).unwrap();
+    let train: Vec<_> = (0..4).map(|_| truth.model.sample(200, &mut rng)).collect();
+    let ys: Vec<ArrayView2<f64>> = train.iter().map(|s| s.y.view()).collect();
+    let labels: Vec<Vec<usize>> = train
+        .iter()
+        .map(|s| {
+            s.s.iter()
+                .map(|&i| usize::from(i >= truth.offsets[1]))
+                .collect()
+        })
+        .collect();
+    let names = vec!["a".to_string(), "b".to_string()];
+    let mut cfg = LabelledConfig::new(InitConfig::new(2, 1));
+    cfg.tie_r = true;
+    let em = em(6);
+    let fit = fit_labelled(&ys, &labels, &names, &cfg, &em).unwrap();
+    let tied = fit.tied.as_ref().expect("the tied stage ran");
+    assert_eq!(tied.len(), 2);
+    // the oracle: fit_tied_r called directly on the blocks' best restarts
+    let views: Vec<Vec<ArrayView2<f64>>> = fit
+        .segments
+        .iter()
+        .map(|segs| {
+            segs.iter()
+                .map(|g| ys[g.sequence].slice(ndarray::s![g.start..g.start + g.len, ..]))
+                .collect()
+        })
+        .collect();
+    let direct = slds_learn::fit_tied_r(
+        fit.fits.iter().map(|f| f.best.model.clone()).collect(),
+        &views,
+        &em,
+    )
+    .unwrap();
+    let r_of = |m: &SldsModel| m.emission.get(0).r.clone();
+    for (t, d) in tied.iter().zip(&direct) {
+        assert_eq!(r_of(&t.model), r_of(&d.model));
+        assert_eq!(t.model.dynamics, d.model.dynamics);
+        assert_eq!(t.trace.len(), d.trace.len());
+    }
+    assert_eq!(r_of(&tied[0].model), r_of(&tied[1].model));
+    // the composite: one shared emission with that R, each block's dynamics
+    match &fit.file.model.emission {
+        EmissionSpec::Shared(e) => assert_eq!(e.r, r_of(&tied[0].model)),
+        EmissionSpec::PerRegime(_) => panic!("a tied R composes to a shared emission"),
+    }
+    assert_eq!(fit.file.model.dynamics[0], tied[0].model.dynamics[0]);
+    assert_eq!(fit.file.model.dynamics[2], tied[1].model.dynamics[0]);
+    // without tie_r the composite keeps per-regime emissions (the blocks' R differ)
+    cfg.tie_r = false;
+    let untied = fit_labelled(&ys, &labels, &names, &cfg, &em).unwrap();
+    assert!(untied.tied.is_none());
+    assert!(matches!(
+        untied.file.model.emission,
+        EmissionSpec::PerRegime(_)
+    ));
+    // errors: C learned, R fixed
+    cfg.tie_r = true;
+    for (fixed, what) in [
+        (
+            FixedParams {
+                d: true,
+                ..Default::default()
+            },
+            "C and d held fixed",
+        ),
+        (
+            FixedParams {
+                c: true,
+                d: true,
+                r: true,
+                ..Default::default()
+            },
+            "R held fixed",
+        ),
+    ] {
+        let em = EmConfig::new(AnyEngine::from_name("gpb2").unwrap())
+            .max_iter(2)
+            .fixed(fixed)
+            .progress(Progress::Never)
+            .check()
+            .unwrap();
+        match fit_labelled(&ys, &labels, &names, &cfg, &em) {
+            Err(LearnError::InvalidConfig { param, reason }) => {
+                assert_eq!(param, "tie_r");
+                assert!(reason.contains(what), "{reason}");
+            }
+            other => panic!("expected a config error, got {:?}", other.map(|_| ())),
+        }
+    }
+}
