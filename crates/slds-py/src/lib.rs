@@ -809,6 +809,10 @@ struct PyFitResult {
     restarts: Vec<(String, Option<f64>)>,
     /// Index of the best restart.
     best_restart: usize,
+    /// With `prior_cv`: `{"grid", "scores", "frames", "chosen"}` (the candidate
+    /// strengths, their held-out GPB2 log-likelihood per frame summed over the
+    /// folds, the held-out frames behind each score, the chosen strength), else None.
+    prior_cv: Option<Py<PyDict>>,
 }
 
 #[pymethods]
@@ -826,8 +830,20 @@ fn fit_result(
     r: slds::learn::FitResult,
     restarts: Vec<(String, Option<f64>)>,
     best: usize,
+    prior_cv: Option<&slds::learn::PriorCvOutcome>,
 ) -> PyResult<PyFitResult> {
     let last = r.trace.last();
+    let prior_cv = match prior_cv {
+        None => None,
+        Some(cv) => {
+            let d = PyDict::new(py);
+            d.set_item("grid", cv.grid.clone())?;
+            d.set_item("scores", cv.scores.clone())?;
+            d.set_item("frames", cv.frames)?;
+            d.set_item("chosen", cv.chosen)?;
+            Some(d.unbind())
+        }
+    };
     Ok(PyFitResult {
         objective: r.final_objective(),
         log_posterior: r.final_log_posterior(),
@@ -846,6 +862,7 @@ fn fit_result(
         )?,
         restarts,
         best_restart: best,
+        prior_cv,
     })
 }
 
@@ -893,6 +910,8 @@ fn options(
     q_prior_scale: Option<String>,
     r_prior_strength: f64,
     sticky: f64,
+    prior_cv: Option<Vec<f64>>,
+    prior_cv_folds: usize,
     initial_state: &str,
 ) -> FitOptions {
     FitOptions {
@@ -918,9 +937,8 @@ fn options(
         q_prior_scale,
         r_prior_strength,
         sticky,
-        // `slds fit --prior-cv` is not exposed to Python yet.
-        prior_cv: None,
-        prior_cv_folds: 2,
+        prior_cv,
+        prior_cv_folds,
         checkpoint: None,
         initial_state: initial_state.to_string(),
         progress: Progress::Never,
@@ -940,12 +958,20 @@ fn fix_list(fix: &Bound<'_, PyAny>) -> PyResult<Vec<String>> {
 /// initialisation, EM with `engine` as the E-step, restarts; the same options
 /// and defaults as `slds fit` (see `slds fit --help`). `labels` (for
 /// `init="labels"`) is one integer sequence per training sequence.
+/// `prior_cv` (a list of strengths κ, as `slds fit --prior-cv`) chooses the
+/// prior strength by cross-validation over the training sequences
+/// (`prior_cv_folds` folds, sequence j in fold j mod K; each κ is tried as
+/// `prior_strength`, `q_prior_strength` and `r_prior_strength` at once, scored
+/// by the held-out GPB2 log-likelihood, ties to the smaller κ) and fits with the
+/// chosen one; the scores are in `FitResult.prior_cv`. It excludes explicit
+/// strengths.
 #[pyfunction]
 #[pyo3(signature = (sequences, *, regimes=2, order=1, engine="gpb2", fix=None, iters=slds::learn::DEFAULT_MAX_ITER,
     tol=slds::learn::DEFAULT_TOL, seed=0, restarts=6, init="arhmm", labels=None, init_sticky=10.0,
     restart_mode="explore", max_sweeps=None, ridge=0.0, cov_floor=slds::learn::DEFAULT_COV_FLOOR,
     max_spectral_radius=None, prior_strength=0.0, prior_mean=None, q_prior_strength=0.0,
-    q_prior_scale=None, r_prior_strength=0.0, sticky=0.0, initial_state="learned"))]
+    q_prior_scale=None, r_prior_strength=0.0, sticky=0.0, prior_cv=None, prior_cv_folds=2,
+    initial_state="learned"))]
 #[allow(clippy::too_many_arguments)]
 fn fit(
     py: Python<'_>,
@@ -972,6 +998,8 @@ fn fit(
     q_prior_scale: Option<String>,
     r_prior_strength: f64,
     sticky: f64,
+    prior_cv: Option<Vec<f64>>,
+    prior_cv_folds: usize,
     initial_state: &str,
 ) -> PyResult<PyFitResult> {
     let fix = match fix {
@@ -1001,6 +1029,8 @@ fn fit(
         q_prior_scale,
         r_prior_strength,
         sticky,
+        prior_cv,
+        prior_cv_folds,
         initial_state,
     );
     opts.configure(Spelling::Python)
@@ -1015,7 +1045,13 @@ fn fit(
         .iter()
         .map(|(m, o)| (m.name().to_string(), o.as_ref().ok().copied()))
         .collect();
-    fit_result(py, outcome.result, restarts, outcome.best_restart)
+    fit_result(
+        py,
+        outcome.result,
+        restarts,
+        outcome.best_restart,
+        outcome.prior_cv.as_ref(),
+    )
 }
 
 /// EM options shared by `em`, `em_config` (and so `slds.dask.fit`).
@@ -1064,6 +1100,8 @@ fn em_options(
         q_prior_scale,
         r_prior_strength,
         sticky,
+        None,
+        2,
         "learned",
     );
     let (_, em) = opts
@@ -1123,7 +1161,7 @@ fn em(
     let r = py
         .allow_threads(|| slds::learn::fit(m, &views, &cfg))
         .map_err(|e| lib_err(format!("EM on the training sequences: {e}")))?;
-    fit_result(py, r, Vec::new(), 0)
+    fit_result(py, r, Vec::new(), 0, None)
 }
 
 /// The validated EM options of `em` as JSON (what `slds.dask.fit` ships to workers).
@@ -1251,7 +1289,7 @@ fn fit_from_stats(
         })
     });
     match (r, failure) {
-        (Ok(r), _) => fit_result(py, r, Vec::new(), 0),
+        (Ok(r), _) => fit_result(py, r, Vec::new(), 0, None),
         (Err(_), Some(e)) => Err(e),
         (Err(e), None) => Err(lib_err(format!("EM: {e}"))),
     }

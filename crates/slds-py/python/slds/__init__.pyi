@@ -108,6 +108,8 @@ class FitResult:
     trace: List[float]
     restarts: List[Tuple[str, Optional[float]]]
     best_restart: int
+    prior_cv: Optional[Dict[str, Any]]
+    """With fit(prior_cv=…): {"grid", "scores", "frames", "chosen"}, else None."""
 
 def infer(model: Model, y: ArrayLike, engine: str = "gpb2", max_sweeps: Optional[int] = None) -> Posterior:
     """Run one engine (kalman, exact, viterbi, gpb1, gpb2, variational) on y (T×M, NaN = missing)."""
@@ -151,9 +153,14 @@ def fit(
     q_prior_scale: Optional[str] = None,
     r_prior_strength: float = 0.0,
     sticky: float = 0.0,
+    prior_cv: Optional[Sequence[float]] = None,
+    prior_cv_folds: int = 2,
     initial_state: str = "learned",
 ) -> FitResult:
-    """Learn a model with the options and defaults of `slds fit` (fix defaults to "c,d")."""
+    """Learn a model with the options and defaults of `slds fit` (fix defaults to "c,d").
+
+    prior_cv: a grid of prior strengths chosen from by cross-validation over the
+    training sequences, as `slds fit --prior-cv GRID --prior-cv-folds K`."""
 
 def em(
     model: Model,
