@@ -115,6 +115,141 @@ pub fn random_per_regime_model(
     model
 }
 
+/// A random SPD `n × n` matrix with condition number `condition`: eigenvalues
+/// spaced geometrically from `scale` down to `scale / condition` (for `n = 1`
+/// the single eigenvalue is `scale / condition`), in a random orthonormal
+/// basis (Gram–Schmidt of a Gaussian matrix).
+pub fn random_spd_with_condition(
+    rng: &mut impl Rng,
+    n: usize,
+    scale: f64,
+    condition: f64,
+) -> Array2<f64> {
+    let mut u = Array2::from_shape_fn((n, n), |_| randn(rng));
+    for j in 0..n {
+        for k in 0..j {
+            let dot: f64 = (0..n).map(|i| u[[i, j]] * u[[i, k]]).sum();
+            for i in 0..n {
+                u[[i, j]] -= dot * u[[i, k]];
+            }
+        }
+        let norm = (0..n).map(|i| u[[i, j]] * u[[i, j]]).sum::<f64>().sqrt();
+        for i in 0..n {
+            u[[i, j]] /= norm;
+        }
+    }
+    let lambda: Vec<f64> = (0..n)
+        .map(|k| {
+            let f = if n == 1 {
+                1.0
+            } else {
+                k as f64 / (n - 1) as f64
+            };
+            scale * condition.powf(-f)
+        })
+        .collect();
+    let mut a = Array2::zeros((n, n));
+    for i in 0..n {
+        for j in 0..n {
+            a[[i, j]] = (0..n).map(|k| u[[i, k]] * lambda[k] * u[[j, k]]).sum();
+        }
+    }
+    // exact symmetry
+    let at = a.t().to_owned();
+    (a + at) * 0.5
+}
+
+/// What [`random_model_with`] draws: the arguments of [`random_model`], a
+/// per-regime emission ([`random_per_regime_model`]) or a shared one, and the
+/// condition number of every `Q_i` and `R` (1: the well-conditioned draws of
+/// [`random_model`]; up to `1e8` for near-singular noise).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RandomModelSpec {
+    /// Number of regimes `S`.
+    pub regimes: usize,
+    /// State dimension `N`.
+    pub state_dim: usize,
+    /// Observation dimension `M`.
+    pub obs_dim: usize,
+    /// Autoregressive order `p`.
+    pub order: usize,
+    /// Scale of the regimes' biases (see [`random_model`]).
+    pub separation: f64,
+    /// One emission per regime instead of a shared one.
+    pub per_regime_emission: bool,
+    /// Condition number of each `Q_i` and `R` (≥ 1).
+    pub condition: f64,
+}
+
+impl RandomModelSpec {
+    /// `S` regimes, dims `N`, `M`, order `p`; separation 1, shared emission,
+    /// condition 1.
+    pub fn new(regimes: usize, state_dim: usize, obs_dim: usize, order: usize) -> Self {
+        Self {
+            regimes,
+            state_dim,
+            obs_dim,
+            order,
+            separation: 1.0,
+            per_regime_emission: false,
+            condition: 1.0,
+        }
+    }
+}
+
+/// A random model as in [`random_model`] (the same draws for the same seed),
+/// with a per-regime emission if asked, and, for `condition > 1`, every `Q_i`
+/// (scale 0.1) and `R` (scale 0.2, each regime's if per-regime) replaced by
+/// [`random_spd_with_condition`] of that condition number.
+pub fn random_model_with(rng: &mut impl Rng, spec: &RandomModelSpec) -> SldsModel {
+    let (s, n, m, p, sep) = (
+        spec.regimes,
+        spec.state_dim,
+        spec.obs_dim,
+        spec.order,
+        spec.separation,
+    );
+    let mut model = if spec.per_regime_emission {
+        random_per_regime_model(rng, s, n, m, p, sep)
+    } else {
+        random_model(rng, s, n, m, p, sep)
+    };
+    if spec.condition > 1.0 {
+        for d in &mut model.dynamics {
+            d.q = random_spd_with_condition(rng, n, 0.1, spec.condition);
+        }
+        match &mut model.emission {
+            EmissionSpec::Shared(e) => e.r = random_spd_with_condition(rng, m, 0.2, spec.condition),
+            EmissionSpec::PerRegime(es) => {
+                for e in es {
+                    e.r = random_spd_with_condition(rng, m, 0.2, spec.condition);
+                }
+            }
+        }
+        model
+            .validate()
+            .expect("valid random ill-conditioned model");
+    }
+    model
+}
+
+/// Knock out observations in place: each entry becomes NaN with probability
+/// `frac`, and one whole frame (drawn uniformly) becomes all NaN. Returns the
+/// number of NaN entries.
+pub fn knock_out(rng: &mut impl Rng, y: &mut Array2<f64>, frac: f64) -> usize {
+    let t = y.nrows();
+    for v in y.iter_mut() {
+        if rng.random::<f64>() < frac {
+            *v = f64::NAN;
+        }
+    }
+    if t > 0 {
+        let k = rng.random_range(0..t);
+        y.row_mut(k).fill(f64::NAN);
+    }
+    y.iter().filter(|v| v.is_nan()).count()
+}
+
 /// A random switch-reset composite (docs/math.md §8): one [`random_model`] per
 /// entry of `sizes` (that many regimes each, all with state dim `n`, obs dim
 /// `m`, order `order`), all given the first part's emission, composed with
@@ -204,10 +339,13 @@ pub struct CheckRow {
     pub tv: f64,
     /// Mean RMS of `E[x_t]`.
     pub rms: f64,
-    /// Mean |objective − reference| (nats).
+    /// Mean objective gap in nats (what it is per engine: see [`check_engines`];
+    /// per step on the long rows).
     pub ll_gap: f64,
     /// Tolerance on `tv`.
     pub tol_tv: f64,
+    /// Tolerance on `rms`.
+    pub tol_rms: f64,
     /// Tolerance on `ll_gap`.
     pub tol_ll: f64,
     /// Hard invariants (bounds, monotone ELBO, finite values) held.
@@ -217,7 +355,10 @@ pub struct CheckRow {
 impl CheckRow {
     /// Within tolerance and invariants held.
     pub fn passed(&self) -> bool {
-        self.invariants && self.tv <= self.tol_tv && self.ll_gap <= self.tol_ll
+        self.invariants
+            && self.tv <= self.tol_tv
+            && self.rms <= self.tol_rms
+            && self.ll_gap <= self.tol_ll
     }
 }
 
@@ -239,13 +380,23 @@ impl std::fmt::Display for CheckReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "{:<22} {:>2} {:>2} {:>5} {:>3} {:>8} {:>8} {:>9} {:>8} {:>8}  result",
-            "comparison", "S", "N", "T", "#", "TV", "RMS x", "|Δobj|", "tol TV", "tol obj"
+            "{:<28} {:>2} {:>2} {:>5} {:>3} {:>8} {:>8} {:>9} {:>8} {:>8} {:>8}  result",
+            "comparison",
+            "S",
+            "N",
+            "T",
+            "#",
+            "TV",
+            "RMS x",
+            "|Δobj|",
+            "tol TV",
+            "tol RMS",
+            "tol obj"
         )?;
         for r in &self.rows {
             writeln!(
                 f,
-                "{:<22} {:>2} {:>2} {:>5} {:>3} {:>8.4} {:>8.4} {:>9.4} {:>8.3} {:>8.3}  {}",
+                "{:<28} {:>2} {:>2} {:>5} {:>3} {:>8.4} {:>8.4} {:>9.4} {:>8.3} {:>8.3} {:>8.3}  {}",
                 r.name,
                 r.s,
                 r.n,
@@ -255,6 +406,7 @@ impl std::fmt::Display for CheckReport {
                 r.rms,
                 r.ll_gap,
                 r.tol_tv,
+                r.tol_rms,
                 r.tol_ll,
                 if r.passed() { "ok" } else { "FAIL" }
             )?;
@@ -267,17 +419,98 @@ impl std::fmt::Display for CheckReport {
     }
 }
 
+/// `log p(s, Y)` of one regime path: the log prior of `path` under the chain
+/// plus the Kalman log-likelihood of `Y` along it (the exact engine's per-path
+/// term, docs/math.md §3; resets honoured).
+pub fn path_log_joint(
+    model: &SldsModel,
+    path: &[usize],
+    y: ArrayView2<f64>,
+) -> Result<f64, crate::InferError> {
+    let prep = crate::model::Prepared::new(model, y)?;
+    let t = y.nrows();
+    assert_eq!(path.len(), t, "path_log_joint: path length");
+    let mut lp = prep.log_pi0[path[0]];
+    for w in path.windows(2) {
+        lp += prep.log_z[w[0] * prep.s + w[1]];
+    }
+    let mut lds = crate::lds::PathLds::new(&prep, t);
+    Ok(lp + lds.filter(&prep, path, y)?)
+}
+
+/// The kinds of cell in [`check_engines`]' grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Cell {
+    Plain,
+    /// [`knock_out`] with 15 % of the entries and one whole frame.
+    Missing,
+    /// [`random_per_regime_model`].
+    PerRegime,
+    /// [`random_reset_composite`] of two blocks.
+    Reset,
+}
+
+impl Cell {
+    fn tag(self) -> &'static str {
+        match self {
+            Cell::Plain => "",
+            Cell::Missing => " (missing)",
+            Cell::PerRegime => " (per-regime)",
+            Cell::Reset => " (reset)",
+        }
+    }
+}
+
+/// Tolerances of [`check_engines`] per engine (gpb2, gpb1, variational,
+/// viterbi, ec) as (TV, RMS of `E[x]`, objective gap), for a kind of cell:
+/// complete data with a shared emission (also the reset rows), or the harder
+/// cells with missing data or a per-regime emission. Set at ≈ 1.5× the largest
+/// cell mean measured over the short check with seeds 1–3 and the full check
+/// with seed 1 (2026-12-21); the plain TV and `|Δ log p|` ones are older.
+fn tols(cell: Cell) -> [(f64, f64, f64); 5] {
+    match cell {
+        Cell::Plain | Cell::Reset => [
+            (0.08, 0.45, 0.1),
+            (0.15, 0.05, 0.3),
+            (0.2, 0.5, 5.0),
+            (0.2, 0.6, 0.5),
+            (0.08, 0.4, 0.1),
+        ],
+        Cell::Missing | Cell::PerRegime => [
+            (0.2, 0.9, 0.2),
+            (0.15, 0.2, 2.0),
+            (0.6, 1.0, 9.0),
+            (0.25, 0.7, 1.1),
+            (0.1, 1.2, 0.2),
+        ],
+    }
+}
+
 /// Cross-engine check (docs/math.md §9): for S ∈ {2,3,4}, N ∈ {1,2,3}, T ≤ 12,
 /// every approximate engine against exact enumeration on random models (means
 /// over models, with stated tolerances), then on long sequences the approximate
 /// engines against each other. `short` uses fewer models (≈ seconds).
 ///
-/// Tolerances (means over models, separation 1): GPB2 TV ≤ 0.08, |Δ log p| ≤ 0.1;
-/// GPB1 last-step TV ≤ 0.15, |Δ log p| ≤ 0.3; variational (GPB2 start)
-/// TV ≤ 0.2 (mean-field is over-confident: cells of 3 models measured up to 0.16), with ELBO ≤ log p(Y) and a non-decreasing trace (the gap is reported, not bounded: it reached 3 nats mean at T = 12);
-/// Viterbi: score ≤ exact `max_s log p(s, Y)` (hard), TV = fraction of frames
-/// off the exact MAP path ≤ 0.2; EC (Expectation Correction) the tolerances of
-/// GPB2. Long runs (T = 2000): GPB2 vs variational TV ≤ 0.1, vs EC and Viterbi ≤ 0.2.
+/// Every `(S, N)` cell is run on complete data, on data with missing values
+/// ([`knock_out`]: 15 % of the entries and one whole frame, rows tagged
+/// `(missing)`) and on models with a per-regime emission (`(per-regime)`),
+/// in both modes.
+///
+/// What is compared, as TV / RMS of `E[x]` / objective gap (means over
+/// models, separation 1): GPB2 and EC (Expectation Correction) mean TV, RMS,
+/// `|Δ log p|`; GPB1 (a filter) last-step TV, last-step RMS, `|Δ log p|`;
+/// variational (GPB2 start) mean TV, RMS, and the gap `log p(Y) − ELBO`, with
+/// ELBO ≤ log p(Y) and a non-decreasing trace as hard invariants; Viterbi the
+/// fraction of frames off the exact MAP path, RMS (its means are conditioned
+/// on its path), and `max_s log p(s, Y) − log p(ŝ, Y)` (the exact MAP score
+/// minus its own, [`path_log_joint`]), with its score ≤ the exact MAP score
+/// as a hard invariant; every output finite. The tolerances are in `tols`:
+/// on complete data GPB2 0.08 / 0.45 / 0.1, GPB1 0.15 / 0.05 / 0.3,
+/// variational 0.2 / 0.5 / 5, Viterbi 0.2 / 0.6 / 0.5, EC 0.08 / 0.4 / 0.1;
+/// with missing data or a per-regime emission (regimes more ambiguous,
+/// collapse errors larger) GPB2 0.2 / 0.9 / 0.2, GPB1 0.15 / 0.2 / 2,
+/// variational 0.6 / 1 / 9, Viterbi 0.25 / 0.7 / 1.1, EC 0.1 / 1.2 / 0.2.
+/// Long runs (T = 2000): GPB2 vs variational TV ≤ 0.1, vs EC and Viterbi ≤ 0.2.
 /// Every `(S, N)` cell is also run on switch-reset composites of two blocks
 /// ([`random_reset_composite`], rows tagged `(reset)`) with the same
 /// tolerances; the variational engine only on the order-1 models there (it
@@ -292,10 +525,14 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
     use rand::SeedableRng;
     let per = if short { 3 } else { 10 };
     let mut report = CheckReport::default();
-    for (s, reset) in [2usize, 3, 4]
+    let cells: &[Cell] = if short {
+        &[Cell::Plain, Cell::Missing, Cell::PerRegime]
+    } else {
+        &[Cell::Plain, Cell::Missing, Cell::PerRegime, Cell::Reset]
+    };
+    for (s, cell) in [2usize, 3, 4]
         .into_iter()
-        .flat_map(|s| [(s, false), (s, true)])
-        .filter(|&(_, reset)| !(reset && short))
+        .flat_map(|s| cells.iter().map(move |&c| (s, c)))
     {
         let t = match s {
             2 => 12,
@@ -303,25 +540,36 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
             _ => 6,
         };
         for n in 1..=3usize {
-            let tag = if reset { " (reset)" } else { "" };
+            let tag = cell.tag();
             let mut acc: Vec<(String, [f64; 3], bool, usize)> =
                 ["gpb2", "gpb1", "variational", "viterbi", "ec"]
                     .iter()
                     .map(|k| (format!("{k} vs exact{tag}"), [0.0; 3], true, 0))
                     .collect();
             for k in 0..per {
+                // the plain and reset cells keep the seeds they always had
+                let salt = match cell {
+                    Cell::Plain | Cell::Reset => 0,
+                    Cell::Missing => 0x5eed_0001,
+                    Cell::PerRegime => 0x5eed_0002,
+                };
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-                    seed ^ ((s * 100 + n * 10 + k) as u64) << 8,
+                    (seed ^ ((s * 100 + n * 10 + k) as u64) << 8) ^ (salt << 32),
                 );
                 let order = 1 + k % 2;
-                let model = if reset {
+                let model = match cell {
                     // two blocks; switch resets at every change of block
-                    let sizes = [s / 2, s - s / 2];
-                    random_reset_composite(&mut rng, &sizes, n, 2, order, 1.0, 0.15).model
-                } else {
-                    random_model(&mut rng, s, n, 2, order, 1.0)
+                    Cell::Reset => {
+                        let sizes = [s / 2, s - s / 2];
+                        random_reset_composite(&mut rng, &sizes, n, 2, order, 1.0, 0.15).model
+                    }
+                    Cell::PerRegime => random_per_regime_model(&mut rng, s, n, 2, order, 1.0),
+                    Cell::Plain | Cell::Missing => random_model(&mut rng, s, n, 2, order, 1.0),
                 };
-                let y = model.sample(t, &mut rng).y;
+                let mut y = model.sample(t, &mut rng).y;
+                if cell == Cell::Missing {
+                    knock_out(&mut rng, &mut y, 0.15);
+                }
                 let ex = AnyEngine::default_for(EngineKind::Exact).infer(&model, y.view())?;
                 for (idx, kind) in [
                     EngineKind::Gpb2,
@@ -333,30 +581,41 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
                 .into_iter()
                 .enumerate()
                 {
-                    if reset && order > 1 && kind == EngineKind::Variational {
+                    if cell == Cell::Reset && order > 1 && kind == EngineKind::Variational {
                         continue; // refused: resets need order 1 there
                     }
                     let post = AnyEngine::default_for(kind).infer(&model, y.view())?;
+                    let finite = post.objective.is_finite()
+                        && post.state_mean.iter().all(|v| v.is_finite())
+                        && post.switch_marginals.iter().all(|v| v.is_finite());
+                    let mut r = rms(post.state_mean.view(), ex.state_mean.view());
                     let (tv, gap, ok) = match kind {
                         EngineKind::Gpb1 => {
+                            let last = t - 1;
                             let tv = 0.5
-                                * (&post.switch_marginals.row(t - 1)
-                                    - &ex.switch_marginals.row(t - 1))
+                                * (&post.switch_marginals.row(last)
+                                    - &ex.switch_marginals.row(last))
                                     .mapv(f64::abs)
                                     .sum();
-                            (
-                                tv,
-                                (post.objective - ex.objective).abs(),
-                                post.objective.is_finite(),
-                            )
+                            r = rms(
+                                post.state_mean.slice(ndarray::s![last.., ..]),
+                                ex.state_mean.slice(ndarray::s![last.., ..]),
+                            );
+                            (tv, (post.objective - ex.objective).abs(), finite)
                         }
                         EngineKind::Viterbi => {
                             let path = post.map_path.clone().unwrap_or_default();
                             let exp = ex.map_path.clone().unwrap_or_default();
                             let off = path.iter().zip(&exp).filter(|(a, b)| a != b).count() as f64
                                 / t as f64;
-                            // the Viterbi score is log p(s*, Y) ≤ max_s log p(s, Y) ≤ log p(Y)
-                            (off, 0.0, post.objective <= ex.objective + 1e-9)
+                            // the Viterbi score is log p(ŝ, Y) ≤ max_s log p(s, Y) ≤ log p(Y)
+                            let best = path_log_joint(&model, &exp, y.view())?;
+                            let gap = best - post.objective;
+                            (
+                                off,
+                                gap.max(0.0),
+                                finite && gap >= -1e-9 * best.abs().max(1.0),
+                            )
                         }
                         EngineKind::Variational => {
                             let mono = post
@@ -366,16 +625,15 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
                             (
                                 mean_tv(post.switch_marginals.view(), ex.switch_marginals.view()),
                                 ex.objective - post.objective,
-                                mono && post.objective <= ex.objective + 1e-8,
+                                finite && mono && post.objective <= ex.objective + 1e-8,
                             )
                         }
                         _ => (
                             mean_tv(post.switch_marginals.view(), ex.switch_marginals.view()),
                             (post.objective - ex.objective).abs(),
-                            post.objective.is_finite(),
+                            finite,
                         ),
                     };
-                    let r = rms(post.state_mean.view(), ex.state_mean.view());
                     let a = &mut acc[idx];
                     a.1[0] += tv;
                     a.1[1] += r;
@@ -384,14 +642,7 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
                     a.3 += 1;
                 }
             }
-            let tols = [
-                (0.08, 0.1),
-                (0.15, 0.3),
-                (0.2, f64::INFINITY),
-                (0.2, f64::INFINITY),
-                (0.08, 0.1),
-            ];
-            for ((name, v, ok, count), (tt, tl)) in acc.into_iter().zip(tols) {
+            for ((name, v, ok, count), (tt, tr, tl)) in acc.into_iter().zip(tols(cell)) {
                 if count == 0 {
                     continue;
                 }
@@ -406,6 +657,7 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
                     rms: v[1] / c,
                     ll_gap: v[2] / c,
                     tol_tv: tt,
+                    tol_rms: tr,
                     tol_ll: tl,
                     invariants: ok,
                 });
@@ -440,18 +692,21 @@ pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::Infer
             t,
             models: 1,
             tv,
-            rms: rms(post.state_mean.view(), g2.state_mean.view()),
+            rms: if kind == EngineKind::Gpb1 {
+                let l = ndarray::s![t - 1.., ..];
+                rms(post.state_mean.slice(l), g2.state_mean.slice(l))
+            } else {
+                rms(post.state_mean.view(), g2.state_mean.view())
+            },
             ll_gap: (post.objective - g2.objective).abs() / t as f64,
             tol_tv: if kind == EngineKind::Variational {
                 0.1
             } else {
                 0.2
             },
-            tol_ll: if kind == EngineKind::Gpb1 {
-                0.1
-            } else {
-                f64::INFINITY
-            },
+            tol_rms: 0.3,
+            // per step; measured ≤ 0.015 nats (short, seed 1)
+            tol_ll: 0.1,
             invariants: post.objective.is_finite() && post.state_mean.iter().all(|v| v.is_finite()),
         });
     }
