@@ -11,7 +11,10 @@ use ndarray::{s, Array1, Array2};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use slds_infer::online::OnlineGpb2;
-use slds_infer::testing::{mean_tv, random_model, random_per_regime_model, rms};
+use slds_infer::testing::{
+    knock_out as knock_out_random, mean_tv, path_log_joint, random_model, random_model_with,
+    random_per_regime_model, rms, RandomModelSpec,
+};
 use slds_infer::{AnyEngine, Engine, EngineKind, SldsModel, SldsPosterior};
 use slds_markov::MarkovChain;
 
@@ -415,4 +418,171 @@ fn all_missing_data_gives_the_prior() {
             vi.objective
         );
     }
+}
+
+/// Near-singular noise (issue 18, item 1): every `Q_i` and `R` with condition
+/// number 1e4 or 1e8 (`testing::random_model_with`), shared and per-regime
+/// emission, complete data and `testing::knock_out` masks (20 % of the
+/// entries and a whole frame), orders 1–2. Exact against enumeration with
+/// the dense joint Gaussian; with `Z = I` GPB2 is exact too and Viterbi finds
+/// the exact MAP path; with the general `Z` the approximate engines stay
+/// finite, Viterbi's score is `log p(ŝ, Y)` of its path and at most the exact
+/// MAP score, the ELBO at most `log p(Y)`, and their errors are bounded as
+/// measured (per model: GPB2 and EC TV ≤ 0.29, RMS of `E[x]` ≤ 0.97,
+/// `|Δ log p|` ≤ 7.75 — their shared forward filter, on the `N = 1`, order-2
+/// model whose `Q = 1e-9` makes the collapse over `s_{t-1}` merge hypotheses
+/// far apart; GPB1 `|Δ log p|` ≤ 13.4; Viterbi's gap to the exact MAP score
+/// ≤ 9.6; the ELBO gap ≤ 31.4, same model), held to about 1.5× those. The
+/// ELBO itself is accurate to about cond·ε relative (7.6e-7 nats above
+/// `log p(Y)` at cond 1e8, with a trace that falls by 4e-7 in its last
+/// sweep). The measured worst values are printed.
+#[test]
+fn near_singular_covariances_every_engine_against_enumeration() {
+    let mut worst_exact = [0.0f64; 3];
+    let mut worst_approx = [0.0f64; 6];
+    let mut case = 0u64;
+    for cond in [1e4, 1e8] {
+        for (s, n, m, order, per_regime, missing) in [
+            (2usize, 2usize, 2usize, 1usize, false, false),
+            (2, 3, 2, 1, true, true),
+            (3, 1, 2, 2, false, true),
+            (2, 2, 3, 2, true, false),
+            (3, 2, 2, 1, false, true),
+            (2, 1, 1, 1, true, false),
+        ] {
+            case += 1;
+            let mut r = rng(4000 + case);
+            let spec = RandomModelSpec {
+                per_regime_emission: per_regime,
+                condition: cond,
+                ..RandomModelSpec::new(s, n, m, order)
+            };
+            let model = random_model_with(&mut r, &spec);
+            let t = if s == 2 { 7 } else { 5 };
+            let mut y = model.sample(t, &mut r).y;
+            if missing {
+                knock_out_random(&mut r, &mut y, 0.2);
+            }
+            let tag = format!("cond {cond:e} S {s} N {n} M {m} order {order} per-regime {per_regime} missing {missing}");
+            let b = brute(&model, y.view());
+            let ex = run(EngineKind::Exact, &model, &y);
+            let e = [
+                (ex.objective - b.log_py).abs() / b.log_py.abs().max(1.0),
+                rel_err(&ex.switch_marginals, &b.marginals),
+                rel_err(&ex.state_mean, &b.mean),
+            ];
+            for (w, v) in worst_exact.iter_mut().zip(e) {
+                *w = w.max(v);
+            }
+            assert!(e[0] < 1e-9, "exact {tag}: {} vs {}", ex.objective, b.log_py);
+            assert!(e[1] < 1e-8, "exact {tag}: marginals {}", e[1]);
+            assert!(e[2] < 1e-6, "exact {tag}: means {}", e[2]);
+            // Z = I: GPB2 and Viterbi exact
+            let mut mz = model.clone();
+            let pi0 = Array1::from_shape_fn(s, |i| (i + 1) as f64) / (s * (s + 1) / 2) as f64;
+            mz.chain = MarkovChain::new(pi0, Array2::eye(s)).unwrap();
+            let bz = brute(&mz, y.view());
+            let g2 = run(EngineKind::Gpb2, &mz, &y);
+            let ez = [
+                (g2.objective - bz.log_py).abs() / bz.log_py.abs().max(1.0),
+                rel_err(&g2.switch_marginals, &bz.marginals),
+                rel_err(&g2.state_mean, &bz.mean),
+            ];
+            for (w, v) in worst_exact.iter_mut().zip(ez) {
+                *w = w.max(v);
+            }
+            assert!(
+                ez[0] < 1e-9,
+                "gpb2 Z=I {tag}: {} vs {}",
+                g2.objective,
+                bz.log_py
+            );
+            assert!(ez[1] < 1e-8, "gpb2 Z=I {tag}: marginals {}", ez[1]);
+            assert!(ez[2] < 1e-6, "gpb2 Z=I {tag}: means {}", ez[2]);
+            let vz = run(EngineKind::Viterbi, &mz, &y);
+            assert_eq!(
+                vz.map_path.as_deref(),
+                Some(&bz.map_path[..]),
+                "viterbi Z=I {tag}"
+            );
+            // general Z: every approximate engine
+            let best = path_log_joint(&model, &b.map_path, y.view()).unwrap();
+            let dense_best =
+                log_prior(&model, &b.map_path) + dense_path(&model, &b.map_path, y.view()).loglik;
+            assert!(
+                close(best, dense_best, 1e-9),
+                "path_log_joint {tag}: {best} vs {dense_best}"
+            );
+            for kind in [
+                EngineKind::Gpb2,
+                EngineKind::Gpb1,
+                EngineKind::Ec,
+                EngineKind::Viterbi,
+                EngineKind::Variational,
+            ] {
+                let post = run(kind, &model, &y);
+                assert!(
+                    post.objective.is_finite()
+                        && post.state_mean.iter().all(|v| v.is_finite())
+                        && post.state_cov.iter().all(|v| v.is_finite())
+                        && post.switch_marginals.iter().all(|v| v.is_finite()),
+                    "{kind} {tag}: non-finite output"
+                );
+                match kind {
+                    EngineKind::Gpb2 | EngineKind::Ec => {
+                        let tv = mean_tv(post.switch_marginals.view(), ex.switch_marginals.view());
+                        let gap = (post.objective - ex.objective).abs();
+                        let rm = rms(post.state_mean.view(), ex.state_mean.view());
+                        let k = if kind == EngineKind::Gpb2 { 0 } else { 1 };
+                        worst_approx[k] = worst_approx[k].max(tv).max(gap);
+                        worst_approx[5] = worst_approx[5].max(rm);
+                        assert!(tv < 0.45 && gap < 12.0, "{kind} {tag}: tv {tv} |dll| {gap}");
+                        assert!(rm < 1.5, "{kind} {tag}: rms {rm}");
+                    }
+                    EngineKind::Gpb1 => {
+                        let gap = (post.objective - ex.objective).abs();
+                        worst_approx[2] = worst_approx[2].max(gap);
+                        assert!(gap < 20.0, "gpb1 {tag}: |dll| {gap}");
+                    }
+                    EngineKind::Viterbi => {
+                        let path = post.map_path.clone().unwrap();
+                        let own = path_log_joint(&model, &path, y.view()).unwrap();
+                        assert!(
+                            close(post.objective, own, 1e-9),
+                            "viterbi {tag}: {} vs {own}",
+                            post.objective
+                        );
+                        assert!(
+                            post.objective <= best + 1e-9 * best.abs().max(1.0),
+                            "viterbi {tag}"
+                        );
+                        worst_approx[3] = worst_approx[3].max(best - post.objective);
+                        assert!(
+                            best - post.objective < 15.0,
+                            "viterbi {tag}: gap {}",
+                            best - post.objective
+                        );
+                    }
+                    _ => {
+                        let gap = ex.objective - post.objective;
+                        // the ELBO's terms (traces against R⁻¹, Q⁻¹) lose about cond·ε
+                        // relative: measured 7.6e-7 nats above log p = 2.65 at cond 1e8
+                        let slack = 1e-14 * cond * ex.objective.abs().max(1.0);
+                        assert!(
+                            gap > -slack,
+                            "variational {tag}: ELBO {} above log p {} (exact), brute {}; trace {:?}", post.objective, ex.objective, b.log_py, post.objective_trace
+                        );
+                        worst_approx[4] = worst_approx[4].max(gap);
+                        assert!(gap < 50.0, "variational {tag}: gap {gap}");
+                    }
+                }
+            }
+        }
+    }
+    println!(
+        "near-singular worst: exact/gpb2(Z=I) rel obj {:.1e} marg {:.1e} mean {:.1e}; \
+         gpb2 max(tv,|dll|) {:.3}, ec {:.3}, gpb1 |dll| {:.3}, viterbi gap {:.3}, variational gap {:.3}, rms {:.3}",
+        worst_exact[0], worst_exact[1], worst_exact[2], worst_approx[0], worst_approx[1],
+        worst_approx[2], worst_approx[3], worst_approx[4], worst_approx[5]
+    );
 }
