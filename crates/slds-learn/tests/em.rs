@@ -291,12 +291,20 @@ fn fixed_parameters_stay_fixed() {
     assert!(res.trace[1].param_change > 0.0);
 }
 
+/// The fitted model and every objective of the trace are bit-identical with 1
+/// and 2 rayon threads, for every engine EM takes (gpb2, ec, viterbi,
+/// variational on 5 × 40 frames at S = 3, order 2; exact on 4 × 7 frames at
+/// S = 2, where enumeration is cheap); gpb1, which returns no statistics, is
+/// refused by `EmConfig::check` whatever the pool.
 #[test]
 fn same_model_with_one_and_two_threads() {
     let mut rng = ChaCha8Rng::seed_from_u64(70);
     let truth = random_model(&mut rng, 3, 2, 2, 2, 2.0);
     let data = samples(&truth, 5, 40, 71);
     let start = perturbed(&truth, 72);
+    let small_truth = random_model(&mut rng, 2, 2, 2, 1, 2.0);
+    let small_data = samples(&small_truth, 4, 7, 73);
+    let small_start = perturbed(&small_truth, 74);
     let run = |threads: usize, eng: &str| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -307,16 +315,29 @@ fn same_model_with_one_and_two_threads() {
             .tol(0.0)
             .check()
             .unwrap();
-        pool.install(|| fit(start.clone(), &views(&data), &cfg).unwrap())
+        let (m, d) = if eng == "exact" {
+            (&small_start, &small_data)
+        } else {
+            (&start, &data)
+        };
+        pool.install(|| fit(m.clone(), &views(d), &cfg).unwrap())
     };
-    for eng in ["gpb2", "viterbi"] {
+    for eng in ["gpb2", "ec", "viterbi", "variational", "exact"] {
         let a = run(1, eng);
         let b = run(2, eng);
+        assert_eq!(a.trace.len(), 5, "{eng}: the start and 4 iterations");
         assert_eq!(dto(&a.model), dto(&b.model), "{eng}");
         let oa: Vec<u64> = a.trace.iter().map(|r| r.objective.to_bits()).collect();
         let ob: Vec<u64> = b.trace.iter().map(|r| r.objective.to_bits()).collect();
-        assert_eq!(oa, ob);
+        assert_eq!(oa, ob, "{eng}");
+        // the fit moved: the check is not comparing two copies of the start
+        assert_ne!(
+            dto(&a.model),
+            dto(if eng == "exact" { &small_start } else { &start }),
+            "{eng}"
+        );
     }
+    assert!(EmConfig::new(engine("gpb1")).check().is_err());
 }
 
 #[test]
