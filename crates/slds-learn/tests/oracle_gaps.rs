@@ -1,7 +1,9 @@
 //! EM checks that the rest of the suite missed (issue 18): per-regime
 //! emission (refused unless `C, d, R` are held fixed; with them fixed, EM is
 //! monotone with the exact engine), the MAP `Z` under `dirichlet_alpha`
-//! against its closed form, and the eigenvalue floor on `Q`, `R`, `V0`.
+//! against its closed form, the eigenvalue floor on `Q`, `R`, `V0`, the ridge's
+//! `[A b]` against its closed form, and the monotone penalised objective with
+//! the exact E-step.
 
 use ndarray::{Array1, Array2};
 use ndarray_linalg::{Eigh, UPLO};
@@ -232,4 +234,161 @@ fn covariance_floor_is_respected() {
             "{name}: floor not active, min eig {e}"
         );
     }
+}
+
+/// The ridge (docs/math.md §7): with everything but `A, b` held fixed, one
+/// M-step gives `[A_i b_i] = S_xx̄ (S_x̄x̄ + λ D)⁻¹`, `D = diag(1, …, 1, 0)`,
+/// computed here from the engine's own statistics (summed over sequences)
+/// with a dense LU solve; `λ = 0` is ordinary least squares and `λ = 50`
+/// moves `A` by more than the tolerance, so the ridge is really applied.
+#[test]
+fn ridge_m_step_is_its_closed_form() {
+    use ndarray_linalg::Solve;
+    let mut rng = ChaCha8Rng::seed_from_u64(95);
+    let truth = slds_infer::testing::random_model(&mut rng, 2, 2, 2, 2, 2.0);
+    let data: Vec<Array2<f64>> = (0..3).map(|_| truth.sample(30, &mut rng).y).collect();
+    let mut stats: Option<slds_infer::SuffStats> = None;
+    for y in &data {
+        let st = engine("gpb2")
+            .infer(&truth, y.view())
+            .unwrap()
+            .stats
+            .unwrap();
+        match &mut stats {
+            None => stats = Some(st),
+            Some(acc) => acc.accumulate(&st),
+        }
+    }
+    let stats = stats.unwrap();
+    let only_ab = FixedParams {
+        a: false,
+        b: false,
+        q: true,
+        z: true,
+        pi0: true,
+        init: true,
+        c: true,
+        d: true,
+        r: true,
+    };
+    let p = truth.stacked_dim();
+    let n = truth.state_dim();
+    let mut learned = Vec::new();
+    for lambda in [0.0, 50.0] {
+        let cfg = EmConfig::new(engine("gpb2"))
+            .max_iter(1)
+            .fixed(only_ab)
+            .ridge(lambda)
+            .progress(Progress::Never)
+            .check()
+            .unwrap();
+        let m = em_iteration(&truth, &views(&data), &cfg).unwrap().model;
+        for i in 0..2 {
+            let mut g = stats.s_xbar_xbar.index_axis(ndarray::Axis(0), i).to_owned();
+            for k in 0..p {
+                g[[k, k]] += lambda;
+            }
+            let sx = stats.s_x_xbar.index_axis(ndarray::Axis(0), i);
+            for row in 0..n {
+                // (S_x̄x̄ + λD) f = (row of S_xx̄)ᵀ, the matrix being symmetric
+                let f = g.solve(&sx.row(row).to_owned()).unwrap();
+                for k in 0..p {
+                    let got = m.dynamics[i].a[[row, k]];
+                    assert!(
+                        (got - f[k]).abs() < 1e-9 * f[k].abs().max(1.0),
+                        "λ {lambda} A_{i}[{row},{k}]: {got} vs {}",
+                        f[k]
+                    );
+                }
+                let got = m.dynamics[i].b[row];
+                assert!(
+                    (got - f[p]).abs() < 1e-9 * f[p].abs().max(1.0),
+                    "λ {lambda} b_{i}[{row}]: {got} vs {}",
+                    f[p]
+                );
+            }
+        }
+        learned.push(m.dynamics[0].a.clone());
+    }
+    let moved = learned[0]
+        .iter()
+        .zip(learned[1].iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(moved > 1e-3, "the ridge changed A by only {moved}");
+}
+
+/// With the exact E-step, a Dirichlet pseudo-count `α` on `Z` and an active
+/// eigenvalue floor on `Q`, `R`, `V0` (the floor is the exact maximiser of
+/// the M-step's `Q`-function over `Σ ⪰ floor·I`, and `A, b` do not depend on
+/// `Q`), EM maximises the penalised objective `log p(Y) + α Σ_{j,i} log Z_ji`
+/// over the floored set: it never decreases, iteration by iteration, with
+/// `log p(Y)` computed afresh by enumeration for each model. The floor is
+/// checked to be active and `α` to change `Z`.
+#[test]
+fn penalised_objective_is_monotone_with_the_exact_e_step() {
+    let mut rng = ChaCha8Rng::seed_from_u64(97);
+    let mut truth = slds_infer::testing::random_model(&mut rng, 2, 2, 2, 1, 2.0);
+    for d in &mut truth.dynamics {
+        d.q = Array2::eye(2) * 0.01;
+    }
+    let data: Vec<Array2<f64>> = (0..3).map(|_| truth.sample(8, &mut rng).y).collect();
+    let start = slds_infer::testing::random_model(&mut rng, 2, 2, 2, 1, 1.0);
+    let (alpha, floor) = (1.5, 0.05);
+    let cfg = EmConfig::new(engine("exact"))
+        .max_iter(1)
+        .dirichlet_alpha(alpha)
+        .cov_floor(floor)
+        .progress(Progress::Never)
+        .check()
+        .unwrap();
+    let penalised = |m: &SldsModel| -> f64 {
+        let ll: f64 = data
+            .iter()
+            .map(|y| engine("exact").infer(m, y.view()).unwrap().objective)
+            .sum();
+        ll + alpha * m.chain.transition().mapv(f64::ln).sum()
+    };
+    let mut model = start;
+    let mut trace = vec![penalised(&model)];
+    let mut floor_hit = false;
+    for _ in 0..12 {
+        let step = em_iteration(&model, &views(&data), &cfg).unwrap();
+        model = step.model;
+        trace.push(penalised(&model));
+        for d in &model.dynamics {
+            let e = min_eig(&d.q);
+            assert!(e >= floor - 1e-12, "Q below the floor: {e}");
+            floor_hit |= (e - floor).abs() < 1e-9;
+        }
+    }
+    assert!(floor_hit, "the floor never bound Q");
+    for w in trace.windows(2) {
+        assert!(
+            w[1] >= w[0] - 1e-9 * w[0].abs().max(1.0),
+            "penalised objective fell: {trace:?}"
+        );
+    }
+    assert!(
+        trace[trace.len() - 1] > trace[0] + 1.0,
+        "EM did not move: {trace:?}"
+    );
+    // α changes Z: one step from the same model without it
+    let plain = EmConfig::new(engine("exact"))
+        .max_iter(1)
+        .cov_floor(floor)
+        .progress(Progress::Never)
+        .check()
+        .unwrap();
+    let a = em_iteration(&model, &views(&data), &plain).unwrap().model;
+    let b = em_iteration(&model, &views(&data), &cfg).unwrap().model;
+    let dz = (a.chain.transition() - b.chain.transition())
+        .mapv(f64::abs)
+        .sum();
+    assert!(dz > 1e-3, "alpha did not change Z ({dz})");
+    println!(
+        "penalised objective {:.4} -> {:.4}",
+        trace[0],
+        trace[trace.len() - 1]
+    );
 }
