@@ -165,20 +165,43 @@ fn kernel_bad_input() {
             pivot: 0
         })
     );
-    // a bigger problem than the workspace was made for still works (the workspace grows)
-    let mut ws = KalmanWorkspace::new(1, 1);
-    let (mut m3, mut p3) = (Array1::<f64>::zeros(3), Array2::<f64>::zeros((3, 3)));
-    let ll = update_into(
-        Array1::zeros(3).view(),
-        Array2::eye(3).view(),
-        array![1.0, 2.0].view(),
-        Array2::ones((2, 3)).view(),
-        Array1::zeros(2).view(),
-        Array2::eye(2).view(),
-        m3.view_mut(),
-        p3.view_mut(),
-        &mut ws,
-    )
-    .unwrap();
-    assert!(ll.is_finite());
+    // a bigger problem than the workspace was made for still works (the
+    // workspace grows) and gives the values of a workspace made for it and of
+    // the closed form: prior N(0, I), y = (1, 2), C = 1 (2 × 3), R = I, so
+    // S = C Cᵀ + I = [[4, 3], [3, 4]], K = Cᵀ S⁻¹, m = K y, P = I − K C.
+    let run = |ws: &mut KalmanWorkspace| {
+        let (mut m3, mut p3) = (Array1::<f64>::zeros(3), Array2::<f64>::zeros((3, 3)));
+        let ll = update_into(
+            Array1::zeros(3).view(),
+            Array2::eye(3).view(),
+            array![1.0, 2.0].view(),
+            Array2::ones((2, 3)).view(),
+            Array1::zeros(2).view(),
+            Array2::eye(2).view(),
+            m3.view_mut(),
+            p3.view_mut(),
+            ws,
+        )
+        .unwrap();
+        (ll, m3, p3)
+    };
+    let (ll, m3, p3) = run(&mut KalmanWorkspace::new(1, 1));
+    let (ll_fit, m_fit, p_fit) = run(&mut KalmanWorkspace::new(3, 2));
+    assert_eq!(ll.to_bits(), ll_fit.to_bits());
+    assert_eq!(m3, m_fit);
+    assert_eq!(p3, p_fit);
+    // S⁻¹ = [[4, −3], [−3, 4]] / 7, S⁻¹ y = (−2, 5) / 7, yᵀ S⁻¹ y = 8 / 7
+    let want_ll = -0.5 * (2.0 * (2.0 * std::f64::consts::PI).ln() + 7.0f64.ln() + 8.0 / 7.0);
+    assert!((ll - want_ll).abs() < 1e-14, "{ll} vs {want_ll}");
+    // every row of Cᵀ is (1, 1): K y = (1, 1) S⁻¹ y = 3/7 in every entry
+    for v in m3.iter() {
+        assert!((v - 3.0 / 7.0).abs() < 1e-15, "mean {m3:?}");
+    }
+    // K C = (1ᵀ S⁻¹ 1) 𝟙𝟙ᵀ = (2/7) 𝟙𝟙ᵀ, so P = I − (2/7) 𝟙𝟙ᵀ
+    for i in 0..3 {
+        for j in 0..3 {
+            let want = f64::from(u8::from(i == j)) - 2.0 / 7.0;
+            assert!((p3[[i, j]] - want).abs() < 1e-15, "cov {p3:?}");
+        }
+    }
 }
