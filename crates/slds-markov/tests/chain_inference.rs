@@ -211,7 +211,31 @@ fn long_sequence_near_deterministic_extreme_log_likelihoods() {
     });
     let post = forward_backward(&chain, ll.view(), &FbOptions::default()).unwrap();
     assert!(post.log_likelihood.is_finite());
-    assert!(post.log_likelihood < -1e10 && post.log_likelihood > -1.1e10);
+    // Closed form: every other path pays ≥ 3000 nats per step off the truth
+    // (e^-3000 = 0 in f64), so log p(Y) = Σ_t ll[t, truth_t] + log p(truth):
+    // log(1/3) + 4 log(d/2) + (T − 5) log(1 − d). Summed with Kahan
+    // compensation; the forward recursion's own rounding over 10^6 steps of
+    // magnitude 1e4 is what the tolerance allows (1e-12 relative, ≈ 0.01 nat;
+    // measured 1.2e-4 nat).
+    let (mut sum, mut comp) = (0.0f64, 0.0f64);
+    for tt in 0..t {
+        let v = ll[[tt, (tt / 200_000) % s]] - comp;
+        let next = sum + v;
+        comp = (next - sum) - v;
+        sum = next;
+    }
+    let log_prior = (1.0f64 / 3.0).ln() + 4.0 * (d / 2.0).ln() + (t - 5) as f64 * (-d).ln_1p();
+    let want = sum + log_prior;
+    let err = (post.log_likelihood - want).abs();
+    println!(
+        "T = 1e6 chain: log p {} vs closed form {want}: {err:.2e}",
+        post.log_likelihood
+    );
+    assert!(
+        err < 1e-12 * want.abs(),
+        "log p(Y) {} vs {want}",
+        post.log_likelihood
+    );
     assert!(post.marginals.iter().all(|v| v.is_finite() && *v >= 0.0));
     for tt in (0..t).step_by(9973) {
         let truth = (tt / 200_000) % s;
@@ -226,7 +250,11 @@ fn long_sequence_near_deterministic_extreme_log_likelihoods() {
         "off-diagonal expected transitions {off}"
     );
     let (path, score) = viterbi(&chain, ll.view()).unwrap();
-    assert!(score.is_finite() && score <= post.log_likelihood + 1e-6 * post.log_likelihood.abs());
+    // the Viterbi path is the truth, so its score is the same closed form
+    assert!(
+        (score - want).abs() < 1e-12 * want.abs(),
+        "viterbi score {score} vs {want}"
+    );
     assert!(path
         .iter()
         .enumerate()
