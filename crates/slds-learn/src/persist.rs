@@ -646,6 +646,11 @@ pub fn file_from_bincode(bytes: &[u8]) -> Result<ModelFile, LearnError> {
 /// unchanged by `MarkovChain::new`, hence its model round-trips through
 /// [`to_json_string`]/[`from_json_str`] and bincode bit for bit. The learner
 /// ([`crate::fit`], [`crate::init_from_hmm`]) always returns canonical chains.
+///
+/// Repeated renormalisation can also cycle (two chains, each the other's
+/// renormalisation: seen on a composed chain); then every row, and `pi0`, has
+/// its largest entry moved by ulps until its left-to-right floating-point sum
+/// is exactly 1, which `MarkovChain::new`'s division leaves unchanged.
 pub fn canonical_chain(chain: &MarkovChain) -> Result<MarkovChain, LearnError> {
     let mut c = chain.clone();
     for _ in 0..32 {
@@ -655,7 +660,32 @@ pub fn canonical_chain(chain: &MarkovChain) -> Result<MarkovChain, LearnError> {
         }
         c = next;
     }
-    Ok(c)
+    let mut pi0 = c.pi0().clone();
+    sum_to_one(pi0.view_mut());
+    let mut z = c.transition().clone();
+    for row in z.rows_mut() {
+        sum_to_one(row);
+    }
+    Ok(MarkovChain::new(pi0, z)?)
+}
+
+/// Move the largest entry of a probability row by single ulps until the
+/// row's left-to-right sum is exactly 1 (at most 64 steps; the row is left
+/// as it is then if that fails).
+fn sum_to_one(mut row: ndarray::ArrayViewMut1<f64>) {
+    let Some(k) = (0..row.len()).max_by(|&a, &b| row[a].total_cmp(&row[b])) else {
+        return;
+    };
+    for _ in 0..64 {
+        let sum = row.iter().fold(0.0, |acc, v| acc + v);
+        if sum == 1.0 {
+            return;
+        }
+        // the largest entry of a row summing to ≈ 1 is positive and finite, so
+        // its neighbouring doubles are its bit pattern ∓ 1
+        let bits = row[k].to_bits();
+        row[k] = f64::from_bits(if sum > 1.0 { bits - 1 } else { bits + 1 });
+    }
 }
 
 fn is_json_path(path: &Path) -> bool {

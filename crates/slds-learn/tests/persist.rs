@@ -346,3 +346,139 @@ fn reset_structure_round_trips_and_is_optional() {
     );
     assert!(from_json_str(&good).unwrap().is_reset(0, 1));
 }
+
+/// The composite model file (issue 18): a switch-reset composite of two
+/// blocks (order 1) and a plain one (order 2), with its block names, saved as
+/// bincode and as JSON, loaded back, and run through every engine. With its
+/// chain canonicalised (`canonical_chain`) the composite comes back bit for
+/// bit and so do all posteriors. As composed, its chain is not canonical:
+/// loading renormalises each row once (`MarkovChain::new`), which moves
+/// entries by an ulp, so the loaded model is that renormalisation and its
+/// posteriors are within 1e-12 (objective) / 1e-10 (marginals, means) of the
+/// composite's. The blocks and the reset structure come back unchanged.
+#[test]
+fn composite_file_save_load_infer_round_trip() {
+    use slds_infer::{AnyEngine, Engine, EngineKind};
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    let reset = slds_infer::testing::random_reset_composite(&mut rng, &[2, 2], 2, 2, 1, 1.0, 0.1);
+    let parts: Vec<SldsModel> = (0..2)
+        .map(|_| {
+            let mut m = random_model(&mut rng, 2, 2, 2, 2, 1.0);
+            m.emission = reset.model.emission.clone();
+            m
+        })
+        .collect();
+    let plain = slds_infer::compose(&[&parts[0], &parts[1]], 0.05).unwrap();
+    assert!(reset.model.reset.is_some() && plain.model.reset.is_none());
+    for (ci, comp) in [reset, plain].into_iter().enumerate() {
+        let blocks: Vec<Block> = ["walk", "jog"]
+            .iter()
+            .enumerate()
+            .map(|(b, name)| Block {
+                name: (*name).into(),
+                offset: comp.offsets[b],
+                len: comp.offsets[b + 1] - comp.offsets[b],
+            })
+            .collect();
+        let file = ModelFile {
+            model: comp.model.clone(),
+            blocks: Some(blocks.clone()),
+        };
+        let mut canon = comp.model.clone();
+        canon.chain = canonical_chain(&canon.chain).unwrap();
+        let again = slds_markov::MarkovChain::new(
+            canon.chain.pi0().clone(),
+            canon.chain.transition().clone(),
+        )
+        .unwrap();
+        assert_eq!(
+            again.pi0(),
+            canon.chain.pi0(),
+            "canonical_chain: not a fixed point"
+        );
+        assert_eq!(
+            again.transition(),
+            canon.chain.transition(),
+            "canonical_chain: not a fixed point"
+        );
+        let short = comp.model.sample(6, &mut rng).y;
+        let mut long = comp.model.sample(80, &mut rng).y;
+        long[[10, 1]] = f64::NAN;
+        let engines = [
+            (EngineKind::Exact, &short),
+            (EngineKind::Gpb1, &long),
+            (EngineKind::Gpb2, &long),
+            (EngineKind::Viterbi, &long),
+            (EngineKind::Variational, &long),
+            (EngineKind::Ec, &long),
+        ];
+        let once = slds_markov::MarkovChain::new(
+            comp.model.chain.pi0().clone(),
+            comp.model.chain.transition().clone(),
+        )
+        .unwrap();
+        let mut loaded = Vec::new();
+        let mut raw_loaded = Vec::new();
+        for ext in ["bin", "json"] {
+            let path = dir.path().join(format!("c{ci}.{ext}"));
+            let canon_file = ModelFile {
+                model: canon.clone(),
+                blocks: Some(blocks.clone()),
+            };
+            slds_learn::persist::save_model_file(&path, &canon_file).unwrap();
+            let f = slds_learn::persist::load_model_file(&path).unwrap();
+            assert_eq!(f.blocks.as_ref(), Some(&blocks), "{ext}");
+            assert_eq!(f.model.reset, comp.model.reset, "{ext}");
+            assert_eq!(dto(&f.model), dto(&canon), "{ext}");
+            loaded.push((ext, f.model));
+            let raw = dir.path().join(format!("raw{ci}.{ext}"));
+            slds_learn::persist::save_model_file(&raw, &file).unwrap();
+            let g = slds_learn::persist::load_model_file(&raw).unwrap();
+            assert_eq!(g.blocks.as_ref(), Some(&blocks), "raw {ext}");
+            assert_eq!(g.model.chain.pi0(), once.pi0(), "raw {ext}");
+            assert_eq!(g.model.chain.transition(), once.transition(), "raw {ext}");
+            let mut rest = g.model.clone();
+            rest.chain = comp.model.chain.clone();
+            assert_eq!(
+                dto(&rest),
+                dto(&comp.model),
+                "raw {ext}: all but the chain exact"
+            );
+            raw_loaded.push(g.model);
+        }
+        for (kind, y) in engines {
+            let eng = AnyEngine::default_for(kind);
+            let mem = eng.infer(&comp.model, y.view()).unwrap();
+            let want = eng.infer(&canon, y.view()).unwrap();
+            for (ext, m) in &loaded {
+                let got = eng.infer(m, y.view()).unwrap();
+                assert_eq!(
+                    got.objective.to_bits(),
+                    want.objective.to_bits(),
+                    "{kind} {ext}"
+                );
+                assert_eq!(got.switch_marginals, want.switch_marginals, "{kind} {ext}");
+                assert_eq!(got.state_mean, want.state_mean, "{kind} {ext}");
+                assert_eq!(got.map_path, want.map_path, "{kind} {ext}");
+            }
+            for m in &raw_loaded {
+                let got = eng.infer(m, y.view()).unwrap();
+                assert!(
+                    (got.objective - mem.objective).abs() <= 1e-12 * mem.objective.abs().max(1.0),
+                    "{kind}: {} vs {}",
+                    got.objective,
+                    mem.objective
+                );
+                let dm = got
+                    .switch_marginals
+                    .iter()
+                    .zip(mem.switch_marginals.iter())
+                    .chain(got.state_mean.iter().zip(mem.state_mean.iter()))
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                assert!(dm < 1e-10, "{kind}: marginals/means off by {dm}");
+            }
+        }
+    }
+}
