@@ -191,11 +191,39 @@ fn schema_example_loads() {
         .arg(fixture("schema_example.json"))
         .args(["-T", "15", "--out"])
         .arg(&y));
+    use slds::infer::Engine;
+    let post = dir.path().join("post.json");
     ok(slds()
         .arg("infer")
         .arg(fixture("schema_example.json"))
         .arg(&y)
-        .args(["--engine", "exact"]));
+        .args(["--engine", "exact", "--out"])
+        .arg(&post));
+    // the values are the library's on the loaded schema example
+    let model = slds::learn::load_model(fixture("schema_example.json")).unwrap();
+    let data = slds::io::read_sequence(&y).unwrap();
+    assert_eq!(data.dim(), (15, 1));
+    let lib = slds::infer::AnyEngine::from_name("exact")
+        .unwrap()
+        .infer(&model, data.view())
+        .unwrap();
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&post).unwrap()).unwrap();
+    assert_eq!(v["objective_kind"], "log_likelihood");
+    assert_eq!(v["objective"].as_f64().unwrap(), lib.objective);
+    let w = json_matrix(&v["switch_marginals"]);
+    assert_eq!((w.len(), w[0].len()), (15, 2));
+    for t in 0..15 {
+        for i in 0..2 {
+            assert_eq!(w[t][i], lib.switch_marginals[[t, i]], "t {t} regime {i}");
+        }
+    }
+    let path: Vec<usize> = v["map_path"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap() as usize)
+        .collect();
+    assert_eq!(Some(path), lib.map_path);
 }
 
 #[test]
@@ -772,7 +800,33 @@ fn bad_sequences_are_one_line_errors_naming_file_and_line() {
     // Missing values are fine.
     let gaps = write("gaps.csv", "y0,y1\n1,2\n,NaN\n1.5,2.5\n");
     ok(&mut infer_cmd(&model, &gaps, &out));
-    assert!(out.exists());
+    use slds::infer::Engine;
+    // the values are the library's with row 1 entirely missing (an empty
+    // field and `NaN` both read as missing)
+    let y = ndarray::array![[1.0, 2.0], [f64::NAN, f64::NAN], [1.5, 2.5]];
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let engine = v["engine"].as_str().unwrap().to_string();
+    let lib = slds::infer::AnyEngine::from_name(&engine)
+        .unwrap()
+        .infer(&slds::fixtures::two_regime_model(), y.view())
+        .unwrap();
+    assert_eq!(v["objective"].as_f64().unwrap(), lib.objective, "{engine}");
+    let w = json_matrix(&v["switch_marginals"]);
+    let m = json_matrix(&v["state_mean"]);
+    assert_eq!((w.len(), m.len()), (3, 3));
+    for t in 0..3 {
+        for i in 0..2 {
+            assert_eq!(w[t][i], lib.switch_marginals[[t, i]], "t {t}");
+            assert_eq!(m[t][i], lib.state_mean[[t, i]], "t {t}");
+        }
+    }
+    // and it is not the run with row 1 observed as zeros
+    let zeros = ndarray::array![[1.0, 2.0], [0.0, 0.0], [1.5, 2.5]];
+    let other = slds::infer::AnyEngine::from_name(&engine)
+        .unwrap()
+        .infer(&slds::fixtures::two_regime_model(), zeros.view())
+        .unwrap();
+    assert_ne!(other.objective, lib.objective);
     // fit on sequences of different widths, naming both files
     let fitted = dir.path().join("fitted.json");
     fails(
