@@ -19,8 +19,9 @@
 //!   filter ([`online::OnlineRbpf`]) and Viterbi for trackers.
 //! * [`gibbs`]: a blocked Gibbs sampler (Monte Carlo reference with standard
 //!   errors and split-R̂; order 1, no resets).
-//! * [`testing`]: random models and comparison helpers shared by the tests and
-//!   `cargo xtask check-engines`.
+//! * [`testing`]: random models (also with per-regime emissions, near-singular
+//!   `Q`/`R` and missing-data masks), `log p(s, Y)` of one path, and comparison
+//!   helpers shared by the tests and `cargo xtask check-engines`.
 //!
 //! Missing observations are `NaN` entries of `y` in every engine.
 //!
