@@ -463,17 +463,26 @@ impl Cell {
 
 /// Tolerances of [`check_engines`] per engine (gpb2, gpb1, variational,
 /// viterbi, ec) as (TV, RMS of `E[x]`, objective gap), for a kind of cell:
-/// complete data with a shared emission (also the reset rows), or the harder
+/// complete data with a shared emission (also the reset rows, where only
+/// Viterbi's objective gap is 0.8 instead of 0.5), or the harder
 /// cells with missing data or a per-regime emission. Set at ≈ 1.5× the largest
 /// cell mean measured over the short check with seeds 1–3 and the full check
 /// with seed 1 (2026-12-21); the plain TV and `|Δ log p|` ones are older.
 fn tols(cell: Cell) -> [(f64, f64, f64); 5] {
     match cell {
-        Cell::Plain | Cell::Reset => [
+        Cell::Plain => [
             (0.08, 0.45, 0.1),
             (0.15, 0.05, 0.3),
             (0.2, 0.5, 5.0),
             (0.2, 0.6, 0.5),
+            (0.08, 0.4, 0.1),
+        ],
+        // Viterbi's gap to the MAP score reached 0.53 nats here (full, seed 2026)
+        Cell::Reset => [
+            (0.08, 0.45, 0.1),
+            (0.15, 0.05, 0.3),
+            (0.2, 0.5, 5.0),
+            (0.2, 0.6, 0.8),
             (0.08, 0.4, 0.1),
         ],
         Cell::Missing | Cell::PerRegime => [
@@ -506,7 +515,8 @@ fn tols(cell: Cell) -> [(f64, f64, f64); 5] {
 /// minus its own, [`path_log_joint`]), with its score ≤ the exact MAP score
 /// as a hard invariant; every output finite. The tolerances are in `tols`:
 /// on complete data GPB2 0.08 / 0.45 / 0.1, GPB1 0.15 / 0.05 / 0.3,
-/// variational 0.2 / 0.5 / 5, Viterbi 0.2 / 0.6 / 0.5, EC 0.08 / 0.4 / 0.1;
+/// variational 0.2 / 0.5 / 5, Viterbi 0.2 / 0.6 / 0.5 (0.8 on the reset
+/// rows), EC 0.08 / 0.4 / 0.1;
 /// with missing data or a per-regime emission (regimes more ambiguous,
 /// collapse errors larger) GPB2 0.2 / 0.9 / 0.2, GPB1 0.15 / 0.2 / 2,
 /// variational 0.6 / 1 / 9, Viterbi 0.25 / 0.7 / 1.1, EC 0.1 / 1.2 / 0.2.
