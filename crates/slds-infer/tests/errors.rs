@@ -44,10 +44,29 @@ fn wrong_y_dimension_empty_and_infinite() {
             matches!(err, InferError::NonFiniteObservation { t: 2, component: 1 }),
             "{kind}: {err}"
         );
-        // all-missing data is fine
+        // all-missing data is fine, and its objective is the closed form:
+        // log p(Y) = 0 (nothing observed), the ELBO at most 0, Viterbi's score
+        // the best prior path's log p(s) (values in oracle_gaps.rs too)
         let y = Array2::from_elem((3, 3), f64::NAN);
         let post = e.infer(&m, y.view()).unwrap();
-        assert!(post.objective.is_finite());
+        match kind {
+            EngineKind::Variational => assert!(post.objective <= 1e-9, "{kind}"),
+            EngineKind::Viterbi => {
+                let (pi0, z) = (m.chain.pi0(), m.chain.transition());
+                let mut best = f64::NEG_INFINITY;
+                for code in 0..8usize {
+                    let p = [code & 1, (code >> 1) & 1, (code >> 2) & 1];
+                    let lp = pi0[p[0]].ln() + z[[p[0], p[1]]].ln() + z[[p[1], p[2]]].ln();
+                    best = best.max(lp);
+                }
+                assert!(
+                    (post.objective - best).abs() < 1e-12,
+                    "{kind}: {}",
+                    post.objective
+                );
+            }
+            _ => assert!(post.objective.abs() < 1e-12, "{kind}: {}", post.objective),
+        }
     }
     let mut on = OnlineGpb2::new(&m).unwrap();
     assert!(matches!(

@@ -559,7 +559,13 @@ fn bad_configs_and_data_are_typed_errors() {
         .unwrap();
     // NaN (missing) everywhere: the posterior is the prior, the regression stays well posed
     let missing = Array2::from_elem((6, 2), f64::NAN);
-    assert!(fit(one.clone(), &[missing.view()], &cfg).is_ok());
+    let res = fit(one.clone(), &[missing.view()], &cfg).unwrap();
+    // nothing observed: log p(Y) = 0 exactly (closed form)
+    assert!(
+        res.trace[0].objective.abs() < 1e-12,
+        "{}",
+        res.trace[0].objective
+    );
 }
 
 #[test]
