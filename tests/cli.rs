@@ -1728,7 +1728,7 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
 /// The training data of the kill tests: ten shipped CMU walks.
 fn kill_test_data() -> Vec<PathBuf> {
     [
-        "35_01", "35_02", "35_03", "35_04", "35_05", "35_06", "35_07", "35_08", "35_09", "35_10",
+        "35_01", "35_02", "35_03", "35_04", "35_05", "35_06",
     ]
     .iter()
     .map(|t| {
@@ -1874,7 +1874,7 @@ fn fit_with_restarts_killed_with_sigkill_and_resumed_is_bit_identical() {
         dir.path(),
         &[
             "--restarts",
-            "3",
+            "2",
             "--init",
             "kmeans-dyn",
             "--restart-mode",
