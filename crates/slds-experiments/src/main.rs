@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
+mod accuracy;
 mod data;
 mod diagnose;
 mod learning;
@@ -79,6 +80,9 @@ enum Cmd {
         /// Seed of the random models.
         #[arg(long, default_value_t = 2026)]
         seed: u64,
+        /// Where the accuracy table (accuracy.md, accuracy.json) is written.
+        #[arg(long, default_value = "target/check-engines")]
+        out: PathBuf,
     },
     /// Regenerate the committed fixtures (or, with --check, verify them).
     Fixtures {
@@ -182,7 +186,7 @@ fn main() -> Result<()> {
             out,
             seed,
         } => paper::track_only(&source(data, synthetic), &out, seed),
-        Cmd::CheckEngines { short, seed } => {
+        Cmd::CheckEngines { short, seed, out } => {
             let t = std::time::Instant::now();
             let report = slds_infer::testing::check_engines(short, seed)
                 .map_err(|e| anyhow::anyhow!("check-engines: {e}"))?;
@@ -194,6 +198,13 @@ fn main() -> Result<()> {
                 failed,
                 t.elapsed().as_secs_f64(),
                 if short { ", short" } else { "" }
+            );
+            let acc = accuracy::run(short, seed, &out)?;
+            println!(
+                "check-engines: accuracy table ({} rows, {:.1} s) in {}",
+                acc.rows.len(),
+                acc.seconds,
+                out.join("accuracy.md").display()
             );
             if failed > 0 {
                 anyhow::bail!("{failed} engine comparison(s) broke their stated tolerance");

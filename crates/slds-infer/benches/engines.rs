@@ -1,4 +1,7 @@
 //! Engine benchmarks: S = 4, N = M = 8, T = 10^4 (divide by T for µs per step).
+//! `gibbs_4_sweeps` is one chain of 4 kept sweeps without burn-in (divide by
+//! 4·T for one sweep per step); `rbpf_P100` runs 100 particles over the first
+//! 1000 steps (divide by 100·1000 for µs per particle and step).
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -36,6 +39,30 @@ fn engines(c: &mut Criterion) {
         BenchmarkId::new("variational_one_sweep", &id),
         &y,
         |b, y| b.iter(|| one.infer(&model, y.view()).unwrap()),
+    );
+    let gibbs = slds_infer::gibbs::GibbsConfig::builder()
+        .chains(1)
+        .burn_in(0)
+        .samples(4)
+        .check()
+        .unwrap();
+    g.bench_with_input(BenchmarkId::new("gibbs_4_sweeps", &id), &y, |b, y| {
+        b.iter(|| gibbs.run(&model, y.view()).unwrap())
+    });
+    let (np, tr) = (100usize, 1000usize);
+    let yr = y.slice(ndarray::s![..tr, ..]);
+    g.bench_with_input(
+        BenchmarkId::new(format!("rbpf_P{np}"), format!("S{s}_N{n}_M{m}_T{tr}")),
+        &yr,
+        |b, yr| {
+            b.iter(|| {
+                let mut f = slds_infer::online::OnlineRbpf::new(&model, np, 0.5, 1).unwrap();
+                for row in yr.rows() {
+                    f.push(row).unwrap();
+                }
+                f.log_likelihood()
+            })
+        },
     );
     g.finish();
 }
