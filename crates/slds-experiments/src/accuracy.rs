@@ -692,7 +692,7 @@ fn summary(s: &mut String, table: &AccuracyTable) {
     );
     let _ = writeln!(
         s,
-        "| engine | exact: TV | exact: TV worst cell | exact: RMS | exact: |Δobj| | MC: TV | MC: RMS | MC: |Δobj| |"
+        "| engine | exact: TV | exact: TV worst cell | exact: RMS | exact: \\|Δobj\\| | MC: TV | MC: RMS | MC: \\|Δobj\\| |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for e in Row::ALL {
@@ -840,7 +840,7 @@ pub fn markdown(table: &AccuracyTable) -> String {
     let _ = writeln!(s, "\n## All cells\n");
     let _ = writeln!(
         s,
-        "| engine | S | N | T | sep | models | TV mean | TV worst | RMS mean | RMS worst | |Δobj| mean | |Δobj| worst | ref R̂ |"
+        "| engine | S | N | T | sep | models | TV mean | TV worst | RMS mean | RMS worst | \\|Δobj\\| mean | \\|Δobj\\| worst | ref R̂ |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &table.rows {
