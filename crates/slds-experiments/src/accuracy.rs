@@ -304,6 +304,10 @@ pub fn exact_reference(model: &SldsModel, y: ArrayView2<f64>) -> Result<Referenc
     })
 }
 
+/// One RBPF run: filtered marginals (`T × S`), filtered means (`T × N`) and
+/// the `log p(Y)` estimate.
+type RbpfRun = (Array2<f64>, Array2<f64>, f64);
+
 /// The filtered marginals (`T × S`), filtered means of the first `n` state
 /// entries (`T × n`) and `log p(Y)` estimate of one RBPF run.
 fn rbpf_run(
@@ -312,7 +316,7 @@ fn rbpf_run(
     particles: usize,
     ess: f64,
     seed: u64,
-) -> Result<(Array2<f64>, Array2<f64>, f64)> {
+) -> Result<RbpfRun> {
     let (t, s, n) = (y.nrows(), model.num_regimes(), model.state_dim());
     let mut f = OnlineRbpf::new(model, particles, ess, seed)?;
     let mut marg = Array2::zeros((t, s));
@@ -366,7 +370,7 @@ pub fn mc_reference(
         })
         .collect::<Result<_>>()?;
     let k = runs.len() as f64;
-    let mean_of = |pick: &dyn Fn(&(Array2<f64>, Array2<f64>, f64)) -> &Array2<f64>| {
+    let mean_of = |pick: &dyn Fn(&RbpfRun) -> &Array2<f64>| {
         let mut m = pick(&runs[0]).clone() * 0.0;
         for r in &runs {
             m += pick(r);
