@@ -285,8 +285,8 @@ fn python(root: &Path, rest: &[String]) -> Result<()> {
     status(inst, "pip install the wheel")?;
     // The tests compare with the command-line tool (dev profile, shared with `cargo test`).
     let mut cli = cargo();
-    cli.args(["build", "--quiet", "-p", "slds", "--bin", "slds"]);
-    status(cli, "cargo build -p slds --bin slds")?;
+    cli.args(["build", "--quiet", "-p", "slds-cli", "--bin", "slds"]);
+    status(cli, "cargo build -p slds-cli --bin slds")?;
     let mut t = Command::new(&vpy);
     t.env("SLDS_CLI", root.join("target/debug/slds")).args([
         "-m",

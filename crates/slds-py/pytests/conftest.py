@@ -26,5 +26,5 @@ def cli():
     if found:
         return found
     if os.environ.get("CI") == "true":
-        pytest.fail("the slds binary is missing (cargo build -p slds); required under CI=true")
-    pytest.skip("the slds binary is not built (cargo build -p slds)")
+        pytest.fail("the slds binary is missing (cargo build -p slds-cli); required under CI=true")
+    pytest.skip("the slds binary is not built (cargo build -p slds-cli)")

@@ -12,17 +12,20 @@ fn slds() -> Command {
     Command::cargo_bin("slds").expect("binary built")
 }
 
+/// The workspace root (this crate is `crates/slds-cli`).
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("fixtures/cli")
-        .join(name)
+    repo_root().join("fixtures/cli").join(name)
 }
 
 /// The CMU motion-capture directory: `$SLDS_MOCAP_DIR`, else `../shared/mocap/cmu`.
 fn mocap_dir() -> PathBuf {
     std::env::var_os("SLDS_MOCAP_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/mocap/cmu"))
+        .unwrap_or_else(|| repo_root().join("../shared/mocap/cmu"))
 }
 
 fn mocap(rel: &str) -> PathBuf {
@@ -1375,7 +1378,7 @@ fn fit_prior_cv_chooses_and_uses_a_strength() {
 
 /// A shipped CMU sequence (`fixtures/cmu-sagittal/`): its header and rows.
 fn cmu(name: &str) -> (String, Vec<String>) {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+    let p = repo_root()
         .join("fixtures/cmu-sagittal")
         .join(format!("{name}.csv"));
     let text = std::fs::read_to_string(p).unwrap();
@@ -1652,7 +1655,7 @@ fn kill_test_data() -> Vec<PathBuf> {
     ]
     .iter()
     .map(|t| {
-        Path::new(env!("CARGO_MANIFEST_DIR"))
+        repo_root()
             .join("fixtures/cmu-sagittal")
             .join(format!("{t}.csv"))
     })
