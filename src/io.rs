@@ -15,7 +15,6 @@
 //! a half-written file.
 
 use ndarray::Array2;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Errors reading or writing sequence files.
@@ -376,25 +375,11 @@ pub fn to_csv(header: Option<&[String]>, a: &Array2<f64>) -> String {
     s
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory,
-/// flushed and synced, then renamed over `path`.
+/// Writes `bytes` to `path` atomically ([`slds_gauss::fs::write_atomic`]: a
+/// uniquely named temporary file in the same directory, synced, renamed over
+/// `path`, then the directory synced), so no reader ever sees a partial file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".slds-")
-        .suffix(".tmp")
-        .tempfile_in(&dir)
-        .map_err(io_err(path))?;
-    tmp.write_all(bytes).map_err(io_err(path))?;
-    tmp.as_file().sync_all().map_err(io_err(path))?;
-    tmp.persist(path).map_err(|e| IoError::Io {
-        path: path.to_path_buf(),
-        source: e.error,
-    })?;
-    Ok(())
+    slds_gauss::fs::write_atomic(path, bytes).map_err(io_err(path))
 }
 
 #[cfg(test)]

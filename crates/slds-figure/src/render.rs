@@ -407,26 +407,12 @@ impl Scene {
     }
 }
 
-/// Writes `bytes` to `path` atomically, as `slds::io::write_atomic` does: a
+/// Writes `bytes` to `path` atomically ([`slds_gauss::fs::write_atomic`]: a
 /// uniquely named temporary file in the destination's directory, written,
 /// synced to disk, then renamed over `path`; on failure the temporary file is
-/// removed and `path` is untouched.
+/// removed and `path` is untouched); an I/O failure is [`FigureError::Io`].
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write as _;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let io = |e: std::io::Error| FigureError::io(path, e);
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".slds-")
-        .suffix(".tmp")
-        .tempfile_in(&dir)
-        .map_err(io)?;
-    tmp.write_all(bytes).map_err(io)?;
-    tmp.as_file().sync_all().map_err(io)?;
-    tmp.persist(path).map_err(|e| io(e.error))?;
-    Ok(())
+    slds_gauss::fs::write_atomic(path, bytes).map_err(|e| FigureError::io(path, e))
 }
 
 /// Options for stick-figure renders.

@@ -18,7 +18,9 @@
 //!   [`Lgssm::filter`] / [`Lgssm::smooth`], sampling, and an O(1)-memory
 //!   [`StreamingFilter`];
 //! - block-banded Gaussians in information form, [`BlockBanded`], solved by a
-//!   block-banded Cholesky and selected inversion into a [`BandedPosterior`].
+//!   block-banded Cholesky and selected inversion into a [`BandedPosterior`];
+//! - [`fs::write_atomic`], the one atomic file write of the workspace (here
+//!   only because every crate that writes files can reach this one).
 //!
 //! ```
 //! use ndarray::{array, Array2};
@@ -39,6 +41,7 @@
 mod banded;
 pub mod dense;
 mod error;
+pub mod fs;
 mod gaussian;
 mod kalman;
 mod lgssm;

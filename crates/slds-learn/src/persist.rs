@@ -671,33 +671,11 @@ fn io_err(path: &Path, source: std::io::Error) -> LearnError {
     }
 }
 
-/// Write `bytes` to `path` atomically: a temporary file in the same directory,
-/// flushed to disk, then renamed over `path`.
+/// Write `bytes` to `path` atomically ([`slds_gauss::fs::write_atomic`]: a
+/// uniquely named temporary file in the same directory, synced, renamed over
+/// `path`); an I/O failure is [`LearnError::Io`] with the path.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
-    use std::io::Write;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| io_err(path, std::io::Error::other("path has no file name")))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(format!(".tmp.{}", std::process::id()));
-    let tmp = dir.join(tmp_name);
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io_err(path, e));
-    }
-    Ok(())
+    slds_gauss::fs::write_atomic(path, bytes).map_err(|e| io_err(path, e))
 }
 
 /// Save a model: JSON for a `.json` extension, bincode otherwise; atomic.
