@@ -4,6 +4,9 @@
 //!
 //! `cargo run --release -p slds-infer --example engine_timing [reps] [only]`
 //! (`only`: run just the cases whose name starts with it, e.g. `gpb2`).
+//! The case `kalman` times the exact engine on a one-regime model (its
+//! `Lgssm` fast path, what `slds infer --engine kalman` runs) against
+//! `Lgssm::smooth` on the same model, N = M = 8, T = 10^5, alternately.
 use std::time::Instant;
 
 use ndarray::{Array1, Array2};
@@ -12,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use slds_gauss::{Emission, Gaussian, Lgssm};
 use slds_infer::testing::random_model;
-use slds_infer::{EcConfig, Engine, Gpb1Config, Gpb2Config, ViterbiConfig};
+use slds_infer::{EcConfig, Engine, ExactConfig, Gpb1Config, Gpb2Config, ViterbiConfig};
 
 fn cpu_ns() -> u64 {
     std::fs::read_to_string("/proc/thread-self/schedstat")
@@ -79,6 +82,41 @@ fn main() {
             std::hint::black_box(mdl.smooth(y.view()).unwrap());
         });
         println!("gauss filter+rts N={n} M={m}: wall {w:.3} µs/step, cpu {c:.3} µs/step");
+    }
+    if run("kalman") {
+        let (n, m, t) = (8usize, 8usize, 100_000usize);
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        let model = random_model(&mut rng, 1, n, m, 1, 1.0);
+        let y = model.sample(t, &mut rng).y;
+        let (a, b, q) = model.stacked_dynamics(0);
+        let (c, d, r) = model.stacked_emission(0);
+        let init = &model.initial[0];
+        let init = Gaussian::new(init.mean.clone(), init.cov.clone()).unwrap();
+        let lgssm = Lgssm::time_invariant(init, a, b, q, Emission::new(c, d, r).unwrap()).unwrap();
+        let (mut eng, mut gauss) = (
+            (f64::INFINITY, f64::INFINITY),
+            (f64::INFINITY, f64::INFINITY),
+        );
+        for _ in 0..reps {
+            let e = time(1, t, || {
+                std::hint::black_box(ExactConfig::default().infer(&model, y.view()).unwrap());
+            });
+            let g = time(1, t, || {
+                std::hint::black_box(lgssm.smooth(y.view()).unwrap());
+            });
+            eng = (eng.0.min(e.0), eng.1.min(e.1));
+            gauss = (gauss.0.min(g.0), gauss.1.min(g.1));
+        }
+        println!(
+            "kalman (exact engine, S=1) N={n} M={m} T={t}: wall {:.3} µs/step, cpu {:.3} µs/step; \
+             Lgssm::smooth: wall {:.3}, cpu {:.3}; ratio wall {:.2}, cpu {:.2}",
+            eng.0,
+            eng.1,
+            gauss.0,
+            gauss.1,
+            eng.0 / gauss.0,
+            eng.1 / gauss.1
+        );
     }
     let (s, n, m) = (4usize, 8usize, 8usize);
     let mut rng = ChaCha8Rng::seed_from_u64(42);

@@ -60,7 +60,7 @@ pub fn write_output(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Engine names accepted on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum EngineArg {
-    /// Kalman smoother (one-regime models only; the exact engine with S = 1).
+    /// Kalman smoother (one-regime models only; the exact engine with S = 1, which runs the slds-gauss `Lgssm` smoother).
     Kalman,
     /// Exact enumeration of all S^T switching paths (small problems only).
     Exact,

@@ -74,7 +74,7 @@ pub struct FitArgs {
     /// Autoregressive order p.
     #[arg(long, default_value_t = 1)]
     pub order: usize,
-    /// E-step engine (kalman = exact with S = 1; not gpb1, which only filters).
+    /// E-step engine (kalman = exact with S = 1, run by the slds-gauss Kalman smoother; not gpb1, which only filters).
     #[arg(long, value_enum, default_value = "gpb2")]
     pub engine: EngineArg,
     /// Parameter groups held fixed, comma separated (a,b,q,z,pi0,init,c,d,r or none).
