@@ -368,8 +368,8 @@ fn python_tests(root: &Path, vpy: &Path, release: bool, cli: Option<PathBuf>) ->
         Some(p) => p,
         None => {
             let mut c = cargo();
-            c.args(["build", "--quiet", "-p", "slds", "--bin", "slds"]);
-            status(c, "cargo build -p slds --bin slds")?;
+            c.args(["build", "--quiet", "-p", "slds-cli", "--bin", "slds"]);
+            status(c, "cargo build -p slds-cli --bin slds")?;
             root.join("target/debug/slds")
         }
     };
