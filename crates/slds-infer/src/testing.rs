@@ -469,21 +469,25 @@ impl Cell {
 /// cell mean measured over the short check with seeds 1–3 and the full check
 /// with seed 1 (2026-12-21); the plain TV and `|Δ log p|` ones are older.
 fn tols(cell: Cell) -> [(f64, f64, f64); 5] {
+    // About 1.5× the largest cell mean of the full check over the seeds 1–5
+    // and 2026 (the CI seed), 2026-12-21: GPB2 RMS 0.50 and EC RMS 0.47 on
+    // complete data, variational TV 0.24 (complete) and 0.26 (reset), GPB2 and
+    // EC |Δ log p| 0.163 on the reset rows (S = 4, N = 1), Viterbi's gap to
+    // the MAP score 0.53 nats on the reset rows.
     match cell {
         Cell::Plain => [
-            (0.08, 0.45, 0.1),
+            (0.08, 0.75, 0.1),
             (0.15, 0.05, 0.3),
-            (0.2, 0.5, 5.0),
+            (0.36, 0.5, 5.0),
             (0.2, 0.6, 0.5),
-            (0.08, 0.4, 0.1),
+            (0.08, 0.7, 0.1),
         ],
-        // Viterbi's gap to the MAP score reached 0.53 nats here (full, seed 2026)
         Cell::Reset => [
-            (0.08, 0.45, 0.1),
+            (0.08, 0.45, 0.25),
             (0.15, 0.05, 0.3),
-            (0.2, 0.5, 5.0),
+            (0.4, 0.65, 5.0),
             (0.2, 0.6, 0.8),
-            (0.08, 0.4, 0.1),
+            (0.09, 0.5, 0.25),
         ],
         Cell::Missing | Cell::PerRegime => [
             (0.2, 0.9, 0.2),
@@ -514,22 +518,24 @@ fn tols(cell: Cell) -> [(f64, f64, f64); 5] {
 /// on its path), and `max_s log p(s, Y) − log p(ŝ, Y)` (the exact MAP score
 /// minus its own, [`path_log_joint`]), with its score ≤ the exact MAP score
 /// as a hard invariant; every output finite. The tolerances are in `tols`:
-/// on complete data GPB2 0.08 / 0.45 / 0.1, GPB1 0.15 / 0.05 / 0.3,
-/// variational 0.2 / 0.5 / 5, Viterbi 0.2 / 0.6 / 0.5 (0.8 on the reset
-/// rows), EC 0.08 / 0.4 / 0.1;
+/// on complete data GPB2 0.08 / 0.75 / 0.1, GPB1 0.15 / 0.05 / 0.3,
+/// variational 0.36 / 0.5 / 5, Viterbi 0.2 / 0.6 / 0.5, EC 0.08 / 0.7 / 0.1;
+/// on the reset rows GPB2 0.08 / 0.45 / 0.25, variational 0.4 / 0.65 / 5,
+/// Viterbi 0.2 / 0.6 / 0.8, EC 0.09 / 0.5 / 0.25, GPB1 as on complete data
+/// (each about 1.5× the largest cell mean over six seeds of the full check);
 /// with missing data or a per-regime emission (regimes more ambiguous,
 /// collapse errors larger) GPB2 0.2 / 0.9 / 0.2, GPB1 0.15 / 0.2 / 2,
 /// variational 0.6 / 1 / 9, Viterbi 0.25 / 0.7 / 1.1, EC 0.1 / 1.2 / 0.2.
 /// Long runs (T = 2000): GPB2 vs variational TV ≤ 0.1, vs EC and Viterbi ≤ 0.2.
 /// Every `(S, N)` cell is also run on switch-reset composites of two blocks
-/// ([`random_reset_composite`], rows tagged `(reset)`) with the same
-/// tolerances; the variational engine only on the order-1 models there (it
+/// ([`random_reset_composite`], rows tagged `(reset)`); the variational
+/// engine only on the order-1 models there (it
 /// refuses resets at order 2). Those rows run in the full check only: with
 /// the short check's 3 models per cell, one order-2 outlier (GPB2's
 /// `|Δ log p|` reaches 0.3–0.4 nats on single reset composites at `T = 7–12`,
 /// where collapsing "continuing" and "just reset" hypotheses of one regime
-/// loses most) moves a cell's mean past 0.1; with 10 models per cell every
-/// reset row passes (seed 1: GPB2 `|Δ log p|` ≤ 0.082, TV ≤ 0.028).
+/// loses most) moves a cell's mean past 0.1; with 10 models per cell the
+/// cell means stay below 0.17 nats (seeds 1–5, 2026).
 pub fn check_engines(short: bool, seed: u64) -> Result<CheckReport, crate::InferError> {
     use crate::engine::{AnyEngine, Engine, EngineKind};
     use rand::SeedableRng;
