@@ -1728,18 +1728,16 @@ fn fit_labelled_on_cmu_walk_and_run_then_segment_with_truth() {
     assert_eq!(std::fs::read(&out4).unwrap(), std::fs::read(&out5).unwrap());
 }
 
-/// The training data of the kill tests: ten shipped CMU walks.
+/// The training data of the kill tests: six shipped CMU walks.
 fn kill_test_data() -> Vec<PathBuf> {
-    [
-        "35_01", "35_02", "35_03", "35_04", "35_05", "35_06",
-    ]
-    .iter()
-    .map(|t| {
-        repo_root()
-            .join("fixtures/cmu-sagittal")
-            .join(format!("{t}.csv"))
-    })
-    .collect()
+    ["35_01", "35_02", "35_03", "35_04", "35_05", "35_06"]
+        .iter()
+        .map(|t| {
+            repo_root()
+                .join("fixtures/cmu-sagittal")
+                .join(format!("{t}.csv"))
+        })
+        .collect()
 }
 
 /// Starts `slds fit` with a checkpoint, SIGKILLs it once some run has done
