@@ -282,19 +282,36 @@ fn setup(seed: u64, n: usize, order: usize, t: usize) -> (SldsModel, Array2<f64>
     setup_em(seed, n, order, t, false)
 }
 
-/// Random model; with `per = true` regime 1 gets its own `C, d, R`.
+/// Random two-regime model; with `per = true` regime 1 gets its own `C, d, R`.
 fn setup_em(seed: u64, n: usize, order: usize, t: usize, per: bool) -> (SldsModel, Array2<f64>) {
+    setup_s(seed, 2, n, order, t, per)
+}
+
+/// Random `s`-regime model; with `per = true` every regime but 0 gets its own
+/// `C, d, R` (perturbations of regime 0's).
+fn setup_s(
+    seed: u64,
+    s: usize,
+    n: usize,
+    order: usize,
+    t: usize,
+    per: bool,
+) -> (SldsModel, Array2<f64>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut model = random_model(&mut rng, 2, n, 2, order, 1.0);
+    let mut model = random_model(&mut rng, s, n, 2, order, 1.0);
     if per {
         let e0 = model.emission.get(0).clone();
-        let mut e1 = e0.clone();
-        e1.c.mapv_inplace(|v| 0.7 * v + 0.3 * randn(&mut rng));
-        e1.d.mapv_inplace(|v| v + 0.5 * randn(&mut rng));
-        e1.r = &e1.r * 1.7 + Array2::<f64>::eye(2) * 0.05;
-        e1.r[[0, 1]] += 0.03;
-        e1.r[[1, 0]] += 0.03;
-        model.emission = EmissionSpec::PerRegime(vec![e0, e1]);
+        let mut all = vec![e0.clone()];
+        for _ in 1..s {
+            let mut e1 = e0.clone();
+            e1.c.mapv_inplace(|v| 0.7 * v + 0.3 * randn(&mut rng));
+            e1.d.mapv_inplace(|v| v + 0.5 * randn(&mut rng));
+            e1.r = &e1.r * 1.7 + Array2::<f64>::eye(2) * 0.05;
+            e1.r[[0, 1]] += 0.03;
+            e1.r[[1, 0]] += 0.03;
+            all.push(e1);
+        }
+        model.emission = EmissionSpec::PerRegime(all);
     }
     let mut y = model.sample(t, &mut rng).y;
     y[[1, 0]] = f64::NAN; // partly missing
@@ -323,7 +340,10 @@ fn run(
 
 fn initial_w(model: &SldsModel, y: ArrayView2<f64>, init: VariationalInit) -> Array2<f64> {
     match init {
-        VariationalInit::Uniform => Array2::from_elem((y.nrows(), 2), 0.5),
+        VariationalInit::Uniform => {
+            let s = model.num_regimes();
+            Array2::from_elem((y.nrows(), s), 1.0 / s as f64)
+        }
         VariationalInit::Gpb2 => {
             Gpb2Config::default()
                 .infer(model, y)
@@ -341,7 +361,7 @@ fn max_abs(a: &Array2<f64>, b: &Array2<f64>) -> f64 {
 /// (a) + (b): every sweep's reported ELBO, `Q_X` and `w` against the oracle.
 #[test]
 fn every_sweep_matches_the_bruteforce_elbo_and_coordinate_optima() {
-    for (seed, n, order, t, per) in [
+    for (seed, s, n, order, t, per) in [
         (1u64, 1, 1, 5, false),
         (2, 2, 1, 5, false),
         (3, 1, 2, 5, false),
@@ -349,8 +369,16 @@ fn every_sweep_matches_the_bruteforce_elbo_and_coordinate_optima() {
         (5, 2, 1, 6, false),
         (6, 2, 1, 5, true),
         (7, 1, 2, 5, true),
-    ] {
-        let (model, y) = setup_em(seed, n, order, t, per);
+    ]
+    .into_iter()
+    .map(|(seed, n, order, t, per)| (seed, 2, n, order, t, per))
+    // three regimes (3^T paths in the brute force)
+    .chain([
+        (8u64, 3, 1, 1, 5, false),
+        (9, 3, 2, 1, 4, true),
+        (10, 3, 1, 2, 4, false),
+    ]) {
+        let (model, y) = setup_s(seed, s, n, order, t, per);
         for init in [VariationalInit::Uniform, VariationalInit::Gpb2] {
             let mut w_prev = initial_w(&model, y.view(), init);
             for k in 1..=6 {
@@ -401,14 +429,16 @@ fn randn(rng: &mut impl Rng) -> f64 {
 #[test]
 fn fixed_point_is_stationary_in_all_parameters() {
     let mut rng = ChaCha8Rng::seed_from_u64(99);
-    for (seed, n, order, t, per) in [
-        (11u64, 1, 1, 5, false),
-        (12, 2, 1, 5, false),
-        (13, 1, 2, 5, false),
-        (14, 2, 1, 4, false),
-        (15, 2, 1, 5, true),
+    for (seed, s, n, order, t, per) in [
+        (11u64, 2, 1, 1, 5, false),
+        (12, 2, 2, 1, 5, false),
+        (13, 2, 1, 2, 5, false),
+        (14, 2, 2, 1, 4, false),
+        (15, 2, 2, 1, 5, true),
+        (16, 3, 1, 1, 4, false),
+        (17, 3, 2, 1, 4, true),
     ] {
-        let (model, y) = setup_em(seed, n, order, t, per);
+        let (model, y) = setup_s(seed, s, n, order, t, per);
         let post = run(&model, y.view(), VariationalInit::Gpb2, 2000, 1e-14);
         let qx = oracle_qx(&model, y.view(), post.switch_marginals.view());
         let lq = oracle_logq(&model, y.view(), &qx.mean, &qx.cov);
@@ -424,7 +454,7 @@ fn fixed_point_is_stationary_in_all_parameters() {
         let eps = 1e-4;
         // log q_t[i]
         for tt in 0..t {
-            for i in 0..2 {
+            for i in 0..s {
                 let mut up = lq.clone();
                 up[[tt, i]] += eps;
                 let mut dn = lq.clone();
