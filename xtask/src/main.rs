@@ -170,8 +170,13 @@ fn test(root: &Path, rest: &[String]) -> Result<()> {
             c
         },
     )?;
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .map(|d| if d.is_absolute() { d } else { root.join(d) })
+        .unwrap_or_else(|| root.join("target"));
     let bin = |name: &str| {
-        root.join("target/debug")
+        target
+            .join("debug")
             .join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
     };
     let experiments_bin = bin("slds-experiments");
