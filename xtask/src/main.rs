@@ -100,6 +100,15 @@ fn workspace_root() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("."))
 }
 
+/// Where cargo puts its builds: `CARGO_TARGET_DIR` (relative to the
+/// workspace root) when set, else `target/`.
+fn cargo_target_dir(root: &Path) -> PathBuf {
+    std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .map(|d| if d.is_absolute() { d } else { root.join(d) })
+        .unwrap_or_else(|| root.join("target"))
+}
+
 fn cargo() -> Command {
     Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
 }
@@ -170,12 +179,8 @@ fn test(root: &Path, rest: &[String]) -> Result<()> {
             c
         },
     )?;
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .map(|d| if d.is_absolute() { d } else { root.join(d) })
-        .unwrap_or_else(|| root.join("target"));
     let bin = |name: &str| {
-        target
+        cargo_target_dir(root)
             .join("debug")
             .join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
     };
@@ -375,7 +380,7 @@ fn python_tests(root: &Path, vpy: &Path, release: bool, cli: Option<PathBuf>) ->
             let mut c = cargo();
             c.args(["build", "--quiet", "-p", "slds-cli", "--bin", "slds"]);
             status(c, "cargo build -p slds-cli --bin slds")?;
-            root.join("target/debug/slds")
+            cargo_target_dir(root).join("debug/slds")
         }
     };
     let mut t = Command::new(vpy);
